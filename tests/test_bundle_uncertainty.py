@@ -8,6 +8,8 @@ from hybrid_handeye.calibrate.bundle import bundle_adjust
 from hybrid_handeye.calibrate.synthetic import simulate
 
 TRIALS = 60
+# the model's sigma is under test: no jackknife beside it, no intrinsics check (each costs extra solves)
+MODEL_ONLY = dict(empirical_sigma=False, check_intrinsics=False)
 
 
 @pytest.mark.parametrize("rig", [
@@ -18,7 +20,7 @@ def test_reported_sigma_matches_monte_carlo_spread(rig):
     errs, covs = {}, {}
     for k in range(TRIALS):
         ds, truth = simulate(rng=5, noise_rng=1000 + k, noise_px=0.3, **rig)
-        res = bundle_adjust(ds, board_mount=rig.get("board_mount", "static"))
+        res = bundle_adjust(ds, board_mount=rig.get("board_mount", "static"), **MODEL_ONLY)
         for n, T in res.cameras.items():
             # the covariance's parametrisation: t = t_est + dt, R = exp(dphi) R_est
             dt = truth.cameras[n][:3, 3] - T[:3, 3]
@@ -61,7 +63,7 @@ def test_repeated_frames_of_a_fixed_camera_count_once():
     one = _fixed_views_repeat_one_frame(ds)
     seen = set()
     one.views = [v for v in one.views if v.camera != "fixed" or not (v.group in seen or seen.add(v.group))]
-    r_dup, r_one, r_ind = bundle_adjust(dup), bundle_adjust(one), bundle_adjust(ds)
+    r_dup, r_one, r_ind = (bundle_adjust(d, **MODEL_ONLY) for d in (dup, one, ds))
     assert r_dup.convergence["repeat_correlation"]["fixed"] > 0.95
     assert r_ind.convergence["repeat_correlation"]["fixed"] < 0.2  # independent noise: no correction
     s = {k: np.sqrt(np.trace(r.covariance["fixed"][:3, :3])) for k, r in (("dup", r_dup), ("one", r_one))}
@@ -88,7 +90,7 @@ def test_sigma_matches_spread_when_a_fixed_cameras_errors_repeat_within_groups()
                 v.corners_px = v.corners_px + c + rng.normal(scale=0.2, size=c.shape)
             else:
                 v.corners_px = v.corners_px + rng.normal(scale=0.28, size=v.corners_px.shape)
-        res = bundle_adjust(ds)
+        res = bundle_adjust(ds, **MODEL_ONLY)
         errs.append(np.sum((truth.cameras["fixed"][:3, 3] - res.cameras["fixed"][:3, 3]) ** 2))
         var.append(np.trace(res.covariance["fixed"][:3, :3]))
         rho.append(res.convergence["repeat_correlation"]["fixed"])

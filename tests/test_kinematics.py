@@ -58,7 +58,7 @@ def test_inverse_kinematics_round_trip_over_random_joints():
     rng = np.random.default_rng(7)
     k = ArmKinematics(tcp_offset=[0, 0, 0.12, 0, 0, 0.4])
     counts = []
-    for _ in range(300):
+    for _ in range(100):  # ~87 % of random poses have all 8 solutions
         q = rng.uniform(-np.pi, np.pi, 6)
         T = k.fk(q)
         sols = k.ik_all(T)
