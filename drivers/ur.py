@@ -29,7 +29,11 @@ Faults: a protective or emergency stop (``safety_status_bits`` / ``safety_mode``
 because ``ur_rtde``'s getters keep returning the last cached packet after a drop: the client
 must report ``isConnected()`` and the controller timestamp must advance within
 ``stale_timeout_s``; otherwise :meth:`URRobot.state` raises ``RobotFault``, and
-:meth:`URRobot.reconnect` re-establishes the link. An unreachable host fails in
+:meth:`URRobot.reconnect` re-establishes the link. The control interface runs in a child
+process (:mod:`drivers.ur_control` says why: ur_rtde 1.6.5's own reconnect after a dropped link
+crashes the process that hosts it); a dropped link ends that process, :meth:`URRobot.state`
+raises ``RobotFault`` and :meth:`URRobot.reconnect` starts a new one, whose program upload stops
+whatever the old one left running. An unreachable host fails in
 ``connect_timeout_s`` with a :class:`drivers.errors.DriverError` naming the host and what to
 check.
 """
@@ -42,6 +46,7 @@ import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.drivers.base import Robot, RobotInfo, RobotState
 from hybrid_handeye.drivers.errors import DriverError, RobotFault
+from hybrid_handeye.drivers.ur_control import ControlProcess
 from hybrid_handeye.drivers.ur_probe import RTDE_PORT, rtde_controller_version, unreachable_message
 from hybrid_handeye.drivers.ur_safety import (
     FAULT_HELP,
@@ -71,6 +76,8 @@ PROGRAM_START_S = 5.0  # an uploaded control script must be running within this 
 class URRobot(Robot):
     """A UR arm over RTDE. ``cfg`` is the rig file's ``robot`` mapping or a :class:`URSettings`;
     ``control`` overrides its ``control``."""
+
+    control_in_process = False  # for a fake rtde_control in tests (the real one crashes on a drop)
 
     def __init__(self, cfg: dict | URSettings, control: bool | None = None):
         self.settings = URSettings.parse(cfg)
@@ -106,14 +113,17 @@ class URRobot(Robot):
             raise
 
     def _connect_control(self) -> None:
-        import rtde_control
-
         fault = self.state().fault  # a powered-off or stopped arm runs no program: say so at once
         if fault is not None:
             raise DriverError(f"connected to the UR controller at {self.host} but it cannot run the control "
                               f"program: {fault_text(fault)}")
         try:
-            self._ctl = rtde_control.RTDEControlInterface(self.host, self.settings.frequency)
+            if self.control_in_process:
+                import rtde_control
+
+                self._ctl = rtde_control.RTDEControlInterface(self.host, self.settings.frequency)
+            else:
+                self._ctl = ControlProcess(self.host, self.settings.frequency)
         except RuntimeError as exc:
             self._ctl = None
             fault = self.state().fault
@@ -145,7 +155,7 @@ class URRobot(Robot):
             if iface is None:
                 continue
             try:
-                iface.disconnect()
+                getattr(iface, "close", iface.disconnect)()  # a ControlProcess also ends its child
             except Exception:  # noqa: BLE001 - closing must not raise
                 pass
         self._ctl = None
@@ -168,15 +178,30 @@ class URRobot(Robot):
                 raise RobotFault(f"reconnecting to the UR controller at {self.host} failed; check the "
                                  "network and that the controller is running, then retry.")
         # else: the link survived a stall; fresh packages resume on the same connection.
-        if self._ctl is not None:
-            try:
-                if not self._ctl.isConnected():
-                    self._ctl.reconnect()
-            except RuntimeError as exc:
-                raise DriverError(f"reconnected RTDE state from {self.host} but the control "
-                                  f"interface failed ({str(exc).strip()}); put the robot in "
-                                  "remote control and retry.") from None
         self._reset_staleness()
+        if self._ctl is not None and not self._control_alive():
+            # never ur_rtde's reconnect() on a dropped control interface (see drivers.ur_control):
+            # a new interface, whose upload stops the program the old one left running
+            self._drop_control()
+            dead, self._ctl = self._ctl, None
+            try:
+                self._connect_control()
+            finally:
+                self._ctl = self._ctl or dead  # still lost if the new one failed
+
+    def _control_alive(self) -> bool:
+        try:
+            return getattr(self._ctl, "alive", True) and bool(self._ctl.isConnected())
+        except (RuntimeError, RobotFault):
+            return False
+
+    def _drop_control(self) -> None:
+        """A control link is gone: end its process now (kept in ``_ctl`` for reconnect())."""
+        kill = getattr(self._ctl, "kill", None)
+        if kill is not None:
+            kill("ended by the driver when the RTDE link dropped")
+        self._freedrive = False
+        self._program_lost = False
 
     def _data_timeout(self) -> float:
         return max(0.25, self.settings.stale_timeout_s)
@@ -249,9 +274,15 @@ class URRobot(Robot):
     def state(self) -> RobotState:
         rx = self._require_rx()
         if not rx.isConnected():
+            if self._ctl is not None:
+                self._drop_control()
             raise RobotFault(f"lost the RTDE connection to the UR controller at {self.host}: the "
                              "values it returns are stale. Check the network and the controller, "
                              "then reconnect.")
+        gone = getattr(self._ctl, "gone", "")  # the control interface's process ended: why
+        if gone:
+            raise RobotFault(f"lost the control connection to the UR controller at {self.host} ({gone}). "
+                             "Check the network and the controller, then reconnect.")
         host_ns = time.time_ns()
         ts = float(rx.getTimestamp())
         lag = self._clock.lag(ts, time.monotonic())

@@ -15,7 +15,7 @@ from hybrid_handeye.drivers.sim import faults
 from hybrid_handeye.drivers.ur import URRobot, fault_from_bits, matrix_to_pose, pose_to_matrix
 from scipy.spatial.transform import Rotation
 
-from tests.fakes.rtde import ControlLog, free_port, make_fake_rtde_control, rtde_port_lock
+from tests.fakes.rtde import ControlLog, free_port, make_fake_rtde_control, rtde_port_lock, use_fake_control
 
 POSE = [0.31, -0.22, 0.45, 2.9, -0.8, 0.1]
 Q = [0.4, -1.3, 1.2, -1.4, -1.57, 0.2]
@@ -134,7 +134,7 @@ def test_protective_and_emergency_stop_are_faults_with_a_clear_message(controlle
 
 def test_control_path_at_the_library_boundary(controller, monkeypatch):
     log = ControlLog()
-    monkeypatch.setitem(__import__("sys").modules, "rtde_control", make_fake_rtde_control(log))
+    use_fake_control(monkeypatch, log)
     arrive = _arrive(controller)
     log.on_move = arrive
     with URRobot(_cfg(controller), control=True) as robot:
@@ -200,7 +200,7 @@ def test_a_move_that_is_interrupted_or_never_ends_is_stopped(controller, monkeyp
     import threading
 
     log = ControlLog()
-    monkeypatch.setitem(__import__("sys").modules, "rtde_control", make_fake_rtde_control(log))
+    use_fake_control(monkeypatch, log)
     target = pose_to_matrix([POSE[0] + 0.01] + POSE[1:])  # the arm never gets there: nothing moves it
     with URRobot(_cfg(controller, move_timeout_margin_s=60.0), control=True) as robot:
         timer = threading.Timer(0.15, _thread.interrupt_main)  # Ctrl-C while the move runs
@@ -219,7 +219,7 @@ def test_a_move_that_is_interrupted_or_never_ends_is_stopped(controller, monkeyp
 
 def test_reachable_asks_the_controllers_safety_limits_and_is_unknown_read_only(controller, monkeypatch):
     log = ControlLog()
-    monkeypatch.setitem(__import__("sys").modules, "rtde_control", make_fake_rtde_control(log))
+    use_fake_control(monkeypatch, log)
     near = [0.4, -0.1, 0.3, 0.0, 3.1, 0.2]
     log.within_limits = lambda pose: abs(pose[0]) < 0.8  # the controller's answer: x beyond 0.8 m is out
     with URRobot(_cfg(controller), control=True) as robot:
@@ -246,7 +246,7 @@ def test_reachable_asks_the_controllers_safety_limits_and_is_unknown_read_only(c
 def test_control_program_that_cannot_start_is_a_driver_error(controller, monkeypatch):
     log = ControlLog()
     log.connect_error = "ur_rtde: Failed to start control script, before timeout of 5 seconds"
-    monkeypatch.setitem(__import__("sys").modules, "rtde_control", make_fake_rtde_control(log))
+    use_fake_control(monkeypatch, log)
     robot = URRobot(_cfg(controller, control=True))
     with pytest.raises(DriverError, match="remote control.*control: false"):
         robot.connect()
@@ -375,7 +375,7 @@ def test_the_fake_control_interface_mirrors_ur_rtde():
 def test_a_tcp_offset_the_controller_does_not_give_falls_back_to_the_rig_file(controller, monkeypatch):
     log = ControlLog()
     log.tcp_offset_error = "RTDEControlInterface: program not running"
-    monkeypatch.setitem(__import__("sys").modules, "rtde_control", make_fake_rtde_control(log))
+    use_fake_control(monkeypatch, log)
     with URRobot(_cfg(controller, tcp_offset=[0, 0, 0.2, 0, 0, 0]), control=True) as robot:
         info = robot.info()
     assert info.tcp_offset == (0.0, 0.0, 0.2, 0.0, 0.0, 0.0)

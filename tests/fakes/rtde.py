@@ -176,6 +176,17 @@ def make_fake_rtde_control(log: ControlLog) -> types.ModuleType:
     return mod
 
 
+def use_fake_control(monkeypatch, log: ControlLog) -> None:
+    """Make :class:`drivers.ur.URRobot` use the fake ``rtde_control`` (in this process, where the
+    log is) instead of ur_rtde's control interface in a child process."""
+    import sys
+
+    from hybrid_handeye.drivers.ur import URRobot
+
+    monkeypatch.setitem(sys.modules, "rtde_control", make_fake_rtde_control(log))
+    monkeypatch.setattr(URRobot, "control_in_process", True)
+
+
 def wave_source():
     """A state source for ``python -m hybrid_handeye.drivers.sim.controller --source tests.fakes.rtde:wave_source``:
     joints and pose are known functions of the streamed timestamp (see :func:`wave_at`)."""
