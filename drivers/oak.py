@@ -40,6 +40,15 @@ Timestamps: ``ImgFrame.getTimestamp()`` is host-synced on depthai's steady clock
 and the device clock (``device_time_ns``) at mid-exposure too. A closed frame queue (depthai
 raises ``MessageQueue.QueueException``) is a named :class:`DriverError`; a calibration without
 a lens position (depthai answers 0) needs ``lens_position`` in the rig file.
+
+Frames' own intrinsics: ``getCameraIntrinsics`` scales the EEPROM calibration and ignores the
+sensor mode the Camera node picks (a cropped read-out window), while each v3 frame carries its
+real geometry (``ImgFrame.getTransformation()``: ``getIntrinsicMatrix()``, ``getSize()``). The
+first frame is checked against the reported factory intrinsics (fx, fy, cx, cy within
+:data:`INTRINSICS_TOLERANCE_PX`), else :class:`FrameIntrinsicsMismatch` names both and the fix.
+When they agree the calibration's values stay (reported from ``connect()`` on, they must not
+change mid-session). Rig-file intrinsics (the user's own calibration) and frames without a valid
+transformation are not compared.
 """
 
 from __future__ import annotations
@@ -64,6 +73,15 @@ SOCKET_ALIASES = {
 }
 SOCKET_NAMES = tuple(f"CAM_{c}" for c in "ABCDEFGH")
 DEFAULT_RESOLUTION = (1920, 1080)
+# fx, fy, cx, cy of the reported intrinsics against the frame's own, in pixels: 0.5 px of focal
+# length moves a point at the edge of a 1920 px wide view (f ~1400 px) by 0.34 px; a cropping
+# sensor mode is off by tens of pixels, float32 rounding by about 1e-4 px
+INTRINSICS_TOLERANCE_PX = 0.5
+
+
+class FrameIntrinsicsMismatch(DriverError):
+    """The intrinsics the driver reports are not those its frames carry
+    (``ImgFrame.getTransformation()``)."""
 
 
 def import_depthai():
@@ -134,6 +152,26 @@ def find_device(device_id: str | None, dai=None):
     raise DriverError(f"OAK device {device_id!r} not found; found: {listing}. Check the device id "
                       "in the rig file ('handeye devices' lists attached devices), the cable, and "
                       "that no other program is using the camera.")
+
+
+def frame_intrinsics_problem(transformation, intr: Intrinsics, tol_px: float = INTRINSICS_TOLERANCE_PX) -> str:
+    """How a frame's own ``ImgTransformation`` contradicts ``intr`` ("" when it agrees within
+    ``tol_px`` or carries nothing valid)."""
+    if transformation is None or not transformation.isValid():
+        return ""
+    w, h = (int(v) for v in transformation.getSize())
+    K = np.asarray(transformation.getIntrinsicMatrix(), dtype=float)
+    mine = np.asarray(intr.K, dtype=float)
+    if (w, h) != (intr.width, intr.height):
+        return f"the frames are {w}x{h}, the intrinsics {intr.width}x{intr.height}"
+    off = float(np.abs(K[[0, 1, 0, 1], [0, 1, 2, 2]] - mine[[0, 1, 0, 1], [0, 1, 2, 2]]).max())
+    if off <= tol_px:
+        return ""
+    src = "x".join(str(int(v)) for v in transformation.getSourceSize())
+    fmt = "fx {0[0][0]:.2f}, fy {0[1][1]:.2f}, cx {0[0][2]:.2f}, cy {0[1][2]:.2f}".format
+    return (f"the frames' own intrinsics ({fmt(K)}; {w}x{h} derived from {src}) differ from the "
+            f"factory calibration scaled to {w}x{h} ({fmt(mine)}) by up to {off:.2f} px (tolerance "
+            f"{tol_px:g} px)")
 
 
 def factory_intrinsics(calib, socket, size: tuple[int, int], dai=None) -> Intrinsics:
@@ -219,6 +257,7 @@ class OakCamera(Camera):
         self._control = None
         self._info = None
         self._intrinsics: Intrinsics | None = None
+        self._frame_checked = False  # the first frame's own intrinsics were compared
         self.lens_position: int | None = None
         self.has_autofocus = False
 
@@ -227,6 +266,7 @@ class OakCamera(Camera):
         if self._device is not None:
             return
         dai = self._dai = import_depthai()
+        self._frame_checked = False
         info = find_device(self.requested_id, dai)
         self._info = info
         rec = device_record(info)
@@ -375,6 +415,8 @@ class OakCamera(Camera):
         if img.shape[:2] != (self.resolution[1], self.resolution[0]):
             raise DriverError(f"the OAK camera {self.where} delivered {img.shape[1]}x{img.shape[0]} "
                               f"frames, not the configured {self.resolution[0]}x{self.resolution[1]}.")
+        if not self._frame_checked:
+            self._check_frame_intrinsics(msg)
         exposure = msg.getExposureTime() if hasattr(msg, "getExposureTime") else None
         lens = msg.getLensPosition() if hasattr(msg, "getLensPosition") else None
         return Frame(
@@ -384,6 +426,18 @@ class OakCamera(Camera):
             exposure_us=exposure.total_seconds() * 1e6 if exposure is not None else None,
             lens_position=int(lens) if lens is not None else None,
         )
+
+    def _check_frame_intrinsics(self, msg) -> None:
+        if self.override is None and hasattr(msg, "getTransformation"):
+            problem = frame_intrinsics_problem(msg.getTransformation(), self._intrinsics)
+            if problem:
+                raise FrameIntrinsicsMismatch(
+                    f"the OAK camera {self.where} ({self.socket_name}): {problem}. The sensor mode the "
+                    "camera picked for this resolution reads a cropped window of the sensor, which the "
+                    "factory calibration's scaling does not know about; trust the frames' values. Fix: "
+                    f"choose {self.where}.resolution with the sensor's full aspect ratio, or give these "
+                    f"intrinsics (K as above, dist from 'handeye devices') under {self.where}.intrinsics.")
+        self._frame_checked = True
 
     def intrinsics(self) -> Intrinsics:
         if self._intrinsics is None:

@@ -8,7 +8,14 @@ import time
 import numpy as np
 import pytest
 from hybrid_handeye.drivers.errors import DriverError
-from hybrid_handeye.drivers.oak import OakCamera, describe_device, find_device, socket_name
+from hybrid_handeye.drivers.oak import (
+    INTRINSICS_TOLERANCE_PX,
+    FrameIntrinsicsMismatch,
+    OakCamera,
+    describe_device,
+    find_device,
+    socket_name,
+)
 
 from tests.fakes.fake_depthai import FakeDevice, FakeSensor, make_fake_depthai
 
@@ -206,7 +213,10 @@ def test_the_fake_mirrors_the_real_depthai_api():
         real.Pipeline: ["create", "start", "stop"],
         real.CameraControl: ["setAutoFocusMode", "setManualFocus", "setManualExposure", "setAutoExposureLock",
                              "setAutoWhiteBalanceLock", "setManualWhiteBalance"],
-        real.ImgFrame: ["getCvFrame", "getTimestamp", "getTimestampDevice", "getExposureTime", "getLensPosition"],
+        real.ImgFrame: ["getCvFrame", "getTimestamp", "getTimestampDevice", "getExposureTime", "getLensPosition",
+                        "getTransformation"],
+        real.ImgTransformation: ["isValid", "getSize", "getSourceSize", "getIntrinsicMatrix",
+                                 "getDistortionCoefficients", "getDistortionModel"],
         real.Clock: ["now"],
     }.items():
         missing = [n for n in names if not hasattr(owner, n)]
@@ -227,6 +237,17 @@ def test_the_fake_mirrors_the_real_depthai_api():
     assert "-> int" in real.CalibrationHandler.getLensPosition.__doc__  # 0 when there is no lens position
     assert "offset: depthai.CameraExposureOffset" in real.ImgFrame.getTimestampDevice.__doc__
     assert isinstance(real.CameraExposureOffset.MIDDLE, real.CameraExposureOffset)
+    # a frame's own transformation: the same types and values from the real class and the fake
+    for mod in (real, fake):
+        t = mod.ImgFrame.getTransformation(real.ImgFrame()) if mod is real else mod.ImgFrame(
+            np.zeros((2, 2, 3), np.uint8), real.Clock.now(), 1.0, 0, 0.0).getTransformation()
+        assert t.isValid() is False and t.getSize() == (0, 0) and t.getSourceSize() == (0, 0)  # nothing set
+        assert t.getIntrinsicMatrix() == [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    K = [[3000.1, 0.0, 2030.3], [0.0, 3001.7, 1518.9], [0.0, 0.0, 1.0]]
+    ours, theirs = fake.ImgTransformation(4056, 3040, K), real.ImgTransformation(4056, 3040, K)
+    assert ours.getIntrinsicMatrix() == theirs.getIntrinsicMatrix()  # float32, as lists of float lists
+    assert ours.getSize() == theirs.getSize() and ours.getSourceSize() == theirs.getSourceSize()
+    assert type(theirs.getSize()) is tuple and ours.isValid() and theirs.isValid()
 
 
 SOCKETS_USED = [f"CAM_{c}" for c in "ABCDEFGH"]
@@ -266,3 +287,65 @@ def test_device_and_host_timestamps_are_both_mid_exposure(dai):
     expected_device = (mid - datetime.timedelta(seconds=1000)) / datetime.timedelta(microseconds=1) * 1000
     assert f.device_time_ns == pytest.approx(expected_device, abs=1e3)
     assert f.host_time_ns == pytest.approx(t0 + 4e6, abs=(after - before) + 2e6)  # mid-exposure, epoch
+
+
+# -- the frames' own intrinsics (ImgFrame.getTransformation) -------------------------------------
+
+def _cropping(monkeypatch, mode_size, **cfg):
+    dai = make_fake_depthai([FakeDevice(sensors=[FakeSensor(mode_size=mode_size)])])
+    monkeypatch.setitem(sys.modules, "depthai", dai)
+    return _cam(**cfg)
+
+
+def test_the_fakes_sensor_mode_crops_as_depthais_own_transformations_compose():
+    """The fake camera node's frame intrinsics for a cropping sensor mode equal the real
+    ImgTransformation's crop, scale and crop of the same calibration."""
+    import importlib
+
+    real = importlib.import_module("depthai")
+    sensor = FakeSensor(mode_size=(3840, 2160))
+    dai = make_fake_depthai([FakeDevice(sensors=[sensor])])
+    device = dai.Device(dai.Device.getAllAvailableDevices()[0])
+    node = dai.Pipeline(device).create(dai.node.Camera).build(dai.CameraBoardSocket.CAM_A)
+    node.requestOutput((1920, 1080), dai.ImgFrame.Type.BGR888i)
+    ours = node.transformation()
+    t = real.ImgTransformation(4056, 3040, [list(r) for r in sensor.K])
+    t.addCrop((4056 - 3840) // 2, (3040 - 2160) // 2, 3840, 2160).addScale(0.5, 0.5)
+    np.testing.assert_allclose(ours.getIntrinsicMatrix(), t.getIntrinsicMatrix(), atol=1e-3)
+    assert ours.getSize() == t.getSize() == (1920, 1080) and ours.getSourceSize() == t.getSourceSize()
+
+
+def test_a_cropping_sensor_mode_is_a_named_error_with_both_intrinsics_and_the_fix(monkeypatch):
+    with _cropping(monkeypatch, (3840, 2160)) as cam:
+        K = cam.intrinsics().K  # the factory calibration scaled to 1920x1080: fx 3000 * 1920 / 4056
+        assert K[0, 0] == pytest.approx(3000 * 1920 / 4056)
+        with pytest.raises(FrameIntrinsicsMismatch) as exc:
+            cam.grab()
+    msg = str(exc.value)
+    assert "fx 1500.00, fy 1500.50, cx 961.00, cy 539.00" in msg  # the frames' own (a 2x binned 4K window)
+    assert f"fx {K[0, 0]:.2f}" in msg and "cameras.wrist.resolution" in msg and "cameras.wrist.intrinsics" in msg
+    assert isinstance(exc.value, DriverError)  # the CLI's exit 2, no traceback
+
+
+@pytest.mark.parametrize("width, agrees", [(4055, True), (4053, False)])
+def test_frame_intrinsics_agree_within_a_fraction_of_a_pixel(monkeypatch, width, agrees):
+    # a mode 1 (3) px narrower than the sensor: the focal length differs by 0.35 (1.05) px
+    with _cropping(monkeypatch, (width, 3040)) as cam:
+        before = cam.intrinsics()
+        t = cam._queue.node.transformation()
+        off = abs(t.getIntrinsicMatrix()[0][0] - before.K[0, 0])
+        assert bool(off <= INTRINSICS_TOLERANCE_PX) == agrees and 0.3 < off < 1.1
+        if agrees:
+            cam.grab()
+            cam.grab()
+            assert cam.intrinsics() is before  # the calibration's values stay for the session
+        else:
+            with pytest.raises(FrameIntrinsicsMismatch, match="by up to 1.05 px"):
+                cam.grab()
+
+
+def test_rig_file_intrinsics_are_not_compared_with_the_frames(monkeypatch):
+    own = {"size": [1920, 1080], "K": [[1400, 0, 960], [0, 1400, 540], [0, 0, 1]], "dist": [0.0] * 5}
+    with _cropping(monkeypatch, (3840, 2160), intrinsics=own) as cam:
+        assert cam.grab().image.shape == (1080, 1920, 3)
+        np.testing.assert_allclose(cam.intrinsics().K, own["K"])

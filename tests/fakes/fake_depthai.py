@@ -69,10 +69,48 @@ class _ImgFrameType(enum.Enum):
     NV12 = 22
 
 
+def _f32(v) -> float:
+    return float(np.float32(v))  # depthai keeps its matrices in float32
+
+
+class ImgTransformation:
+    """A frame's own geometry as depthai 3.12 returns it: ``getIntrinsicMatrix()`` a 3x3 list of
+    float lists, ``getSize()``/``getSourceSize()`` (width, height) int tuples, and a default
+    one (a frame nothing has set) invalid: size (0, 0), identity matrix."""
+
+    def __init__(self, width: int = 0, height: int = 0, K=None, source_size=None, dist=(),
+                 model: CameraModel = CameraModel.Perspective):
+        self._size = (int(width), int(height))
+        self._source = tuple(int(v) for v in source_size) if source_size is not None else self._size
+        self._K = [[_f32(v) for v in row] for row in (K if K is not None else np.eye(3))]
+        self._dist = [_f32(v) for v in dist]
+        self._model = model
+
+    def isValid(self) -> bool:
+        return self._size != (0, 0) and self._source != (0, 0)
+
+    def getSize(self) -> tuple[int, int]:
+        return self._size
+
+    def getSourceSize(self) -> tuple[int, int]:
+        return self._source
+
+    def getIntrinsicMatrix(self) -> list[list[float]]:
+        return [list(row) for row in self._K]
+
+    def getDistortionCoefficients(self) -> list[float]:
+        return list(self._dist)
+
+    def getDistortionModel(self) -> CameraModel:
+        return self._model
+
+
 class ImgFrame:
     Type = _ImgFrameType
 
-    def __init__(self, image, start: datetime.timedelta, exposure_us: float, lens: int, device_offset_s: float):
+    def __init__(self, image, start: datetime.timedelta, exposure_us: float, lens: int, device_offset_s: float,
+                 transformation: ImgTransformation | None = None):
+        self._transformation = transformation or ImgTransformation()
         self._image = image
         self._start = start
         self._exposure = datetime.timedelta(microseconds=exposure_us)
@@ -97,6 +135,9 @@ class ImgFrame:
 
     def getLensPosition(self):
         return self._lens
+
+    def getTransformation(self) -> ImgTransformation:
+        return self._transformation
 
 
 class MessageQueue:
@@ -162,6 +203,10 @@ class FakeSensor:
     lens_position: int = 131
     model: str = "Perspective"
     calibrated: bool = True
+    # the sensor mode's read-out window, centred on the sensor (None: all of it): the camera node
+    # scales it to cover the requested size and centre-crops, as getCameraIntrinsics assumes of
+    # the whole sensor, so only a cropping mode makes the frames' intrinsics differ from it
+    mode_size: tuple[int, int] | None = None
 
 
 @dataclass
@@ -358,7 +403,20 @@ def make_fake_depthai(devices: list[FakeDevice] | None = None, log: Log | None =
                 if op[0] == "setManualFocus":
                     lens = op[1]
             return ImgFrame(img, start, exposure_us=8000.0, lens=lens if lens is not None else 100,
-                            device_offset_s=1000.0)
+                            device_offset_s=1000.0, transformation=self.transformation())
+
+        def transformation(self) -> ImgTransformation:
+            s = next(s for s in self.pipeline.device._spec.sensors if s.socket == self.socket.name)
+            (W, H), (w, h) = s.calib_size, self.size
+            mw, mh = s.mode_size or (W, H)
+            K = np.array(s.K, dtype=float)
+            K[0, 2] -= (W - mw) / 2  # the mode's window, centred on the sensor
+            K[1, 2] -= (H - mh) / 2
+            scale = max(w / mw, h / mh)  # scaled to cover the output, then centre-cropped
+            K[:2] *= scale
+            K[0, 2] -= (mw * scale - w) / 2
+            K[1, 2] -= (mh * scale - h) / 2
+            return ImgTransformation(w, h, K, source_size=(W, H), dist=s.dist, model=CameraModel[s.model])
 
     class node:  # noqa: N801 - mirrors depthai.node
         Camera = CameraNode
@@ -403,6 +461,7 @@ def make_fake_depthai(devices: list[FakeDevice] | None = None, log: Log | None =
     mod.Device = Device
     mod.DeviceInfo = DeviceInfo
     mod.ImgFrame = ImgFrame
+    mod.ImgTransformation = ImgTransformation
     mod.MessageQueue = MessageQueue
     mod.ImgResizeMode = ImgResizeMode
     mod.Pipeline = Pipeline
