@@ -17,9 +17,10 @@ The child (``python -m hybrid_handeye.drivers.ur_control``) holds one ``RTDECont
 and answers calls over a socket pair. Between calls it watches ``isConnected()`` every
 millisecond and exits at once (without running ur_rtde's destructor) when the link is gone,
 before ur_rtde's reconnect gets to stop the program; it also exits without destructors when the
-parent goes away. The parent sees a dead child as a lost control link (:class:`ControlLinkLost`,
-a :class:`drivers.errors.RobotFault`); a new connection is a new child. The UR driver never calls
-``reconnect()`` on a control interface for the same reason.
+parent goes away, and ignores Ctrl-C (the driver stops the arm after it). The parent sees a dead
+child as a lost control link (:class:`ControlLinkLost`, a :class:`drivers.errors.RobotFault`); a
+new connection is a new child. The UR driver never calls ``reconnect()`` on a control interface
+for the same reason.
 """
 
 from __future__ import annotations
@@ -186,7 +187,9 @@ def _result(name: str, value):
 
 def serve(conn: Connection) -> None:
     """Answer the parent's calls until it goes away or the link drops; ends the process with
-    ``os._exit`` so that ur_rtde's destructors never run here."""
+    ``os._exit`` so that ur_rtde's destructors never run here. Ctrl-C reaches the whole process
+    group: the child ignores it, so the driver can still stop the arm (``stopL``) after it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         name, (host, frequency) = conn.recv()
         import rtde_control

@@ -63,6 +63,7 @@ def test_a_crashed_control_interface_is_named_and_replaced(scenario):
     _, _, steps, err = scenario
     crash = steps.get("crash")
     assert crash, err
+    assert crash["survived_ctrl_c"]  # the driver can still send stopL after Ctrl-C
     assert "lost the control connection" in crash["message"] and "SIGSEGV" in crash["message"]
     assert crash["error_mm"] < 1e-3
     # closing the driver stopped the control script through the live interface

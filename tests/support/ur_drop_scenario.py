@@ -4,7 +4,8 @@ then fails that test instead of killing pytest. Prints one JSON line per step, t
 
 Steps, against the emulated controller (the simulated UR5): the link dropped while idle, then
 mid-move under the session's fault guard, then the control interface's process killed by
-SIGSEGV as ur_rtde would crash it; each time the driver names the problem and carries on."""
+SIGSEGV as ur_rtde would crash it (after a Ctrl-C, which it must survive); each time the driver
+names the problem and carries on."""
 
 from __future__ import annotations
 
@@ -87,12 +88,15 @@ def mid_move_drop(sp, robot) -> None:
 
 def crashed_interface(sp, robot) -> None:
     old = robot._ctl
+    os.kill(old.proc.pid, signal.SIGINT)  # Ctrl-C reaches the process group: the driver must still stopL
+    survived_ctrl_c = wait_until(lambda: old.isSteady() is not None, 1.0) and old.alive
     os.kill(old.proc.pid, signal.SIGSEGV)
     message = lost(robot)
     robot.reconnect()
     T = nudge(robot, dz=-0.02)
     robot.move_to(T, 0.25, 1.2)
-    say("crash", message=message, error_mm=1e3 * float(np.abs(robot.state().T_base_tcp[:3, 3] - T[:3, 3]).max()))
+    error = np.abs(robot.state().T_base_tcp[:3, 3] - T[:3, 3]).max()
+    say("crash", survived_ctrl_c=survived_ctrl_c, message=message, error_mm=1e3 * float(error))
 
 
 def main() -> None:
