@@ -106,7 +106,7 @@ class Session:
         self.samples: list[Sample] = []  # everything recorded (before and in this run), images dropped
         self.summary = SessionSummary(path=self.resume or self.out_path, groups_planned=self.n_groups)
         for name, cam in rig.cameras.items():
-            if cam.true_pose is not None and self.simulated:
+            if cam.true_pose is not None and cam.driver == "sim":  # also on an emulated UR
                 self.summary.truth[name] = np.asarray(cam.true_pose, dtype=float).copy()
         self.writer = None
         self.limiter: MotionLimiter | None = None

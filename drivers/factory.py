@@ -8,7 +8,7 @@ Drivers (``driver:`` key; ``sim`` when left out):
 - ``robot.driver``: ``sim`` -> :class:`drivers.sim.robot.SimRobot` in a :class:`SimWorld`;
   ``ur`` -> ``drivers.ur.URRobot(robot_cfg)``.
 - ``cameras.<name>.driver``: ``sim`` -> :class:`drivers.sim.camera.SimCamera` in the same world
-  (needs the simulated robot); ``oak`` -> ``drivers.oak.OakCamera(name, cfg)``; ``opencv`` ->
+  (needs the simulated robot, or an emulated UR: below); ``oak`` -> ``drivers.oak.OakCamera(name, cfg)``; ``opencv`` ->
   ``drivers.opencv_camera.OpenCVCamera(name, cfg)``. Hardware drivers are imported only when a
   rig names them.
 
@@ -46,6 +46,12 @@ model) (everything is optional beyond the contract's
     board:
       sim: {margin_m: <half a square>}       # white margin printed around the squares
 
+Simulated cameras on a UR arm: only when ``robot.host`` is a loopback address, i.e. the emulated
+controller (``handeye sim-robot --rig RIG``); the cameras then see the emulated arm through
+:class:`drivers.sim.emulated.ArmMirror` (the true kinematics of ``robot.sim`` at the joints the
+UR driver reads), and :func:`emulator_robot` builds the emulator's arm from the same rig. Any
+other host keeps simulated cameras refused.
+
 The factory places the board for group 0 (``operator.place_board(0)``, idempotent) so that the
 world is complete when it returns; without ``start_joints`` the arm starts where the first wrist
 camera sees that placement straight on.
@@ -55,6 +61,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+import ipaddress
 from dataclasses import dataclass
 
 from hybrid_handeye.drivers.base import Camera, Robot
@@ -146,22 +153,31 @@ def build_rig_drivers(raw_rig: dict) -> RigDrivers:
         if not isinstance(cfg, dict):
             raise DriverError(f"rig file: camera '{name}' must be a mapping with mount, driver, ...")
         cam_drivers[str(name)] = _driver_name(cfg, f"camera '{name}'", CAMERA_DRIVERS)
-    if robot_driver != "sim":
-        sims = [n for n, d in cam_drivers.items() if d == "sim"]
-        if sims:
-            raise DriverError(f"rig file: camera '{sims[0]}' has driver: sim (the default), but the robot has "
-                              f"driver: {robot_driver}; simulated cameras only work with the simulated robot. "
-                              f"Set cameras.{sims[0]}.driver to oak or opencv, or robot.driver to sim.")
+    sims = [n for n, d in cam_drivers.items() if d == "sim"]
+    emulated = robot_driver == "ur" and _emulated_ur(robot_cfg, bool(sims))
+    if robot_driver != "sim" and sims and not emulated:
+        raise DriverError(f"rig file: camera '{sims[0]}' has driver: sim (the default), but the robot has "
+                          f"driver: {robot_driver}; simulated cameras work with the simulated robot, or with a UR "
+                          "arm emulated on this machine (robot.host a loopback address such as 127.0.0.1, "
+                          "handeye sim-robot --rig RIG). Set "
+                          f"cameras.{sims[0]}.driver to oak or opencv, or robot.driver to sim.")
 
     world = operator = None
-    if robot_driver == "sim":
+    if robot_driver == "sim" or emulated:
         from hybrid_handeye.drivers.sim.robot import SimRobot
         from hybrid_handeye.drivers.sim.robot_settings import SimRobotSettings
         from hybrid_handeye.drivers.sim.world import SimWorld
 
-        settings = SimRobotSettings.parse(robot_cfg)  # the one parser of robot and robot.sim
-        robot = SimRobot(settings)
-        world = SimWorld(robot, raw_rig.get("board"), seed=settings.sim.seed)
+        if emulated:  # the cameras see the emulated arm through its mirror (drivers.sim.emulated)
+            from hybrid_handeye.drivers.sim.emulated import ArmMirror, emulator_rig
+
+            settings = SimRobotSettings.parse(emulator_rig(raw_rig)["robot"])
+            robot = _load(ROBOT_DRIVERS["ur"], "robot", "ur")(robot_cfg)
+            arm = ArmMirror(SimRobot(settings), robot)
+        else:
+            settings = SimRobotSettings.parse(robot_cfg)  # the one parser of robot and robot.sim
+            robot = arm = SimRobot(settings)
+        world = SimWorld(arm, raw_rig.get("board"), seed=settings.sim.seed)
     else:
         robot = _load(ROBOT_DRIVERS[robot_driver], "robot", robot_driver)(robot_cfg)
 
@@ -179,6 +195,43 @@ def build_rig_drivers(raw_rig: dict) -> RigDrivers:
     if world is not None:
         operator = _start_simulation(world, settings.sim)
     return RigDrivers(robot=robot, cameras=cameras, world=world, operator=operator)
+
+
+def is_loopback(host) -> bool:
+    """Whether ``host`` is a loopback address (where only an emulator can be)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(str(host)).is_loopback
+    except ValueError:
+        return False
+
+
+def _emulated_ur(robot_cfg: dict, sim_cameras: bool) -> bool:
+    """Whether a ``driver: ur`` robot is the emulated controller behind simulated cameras; raises
+    for ``robot.sim`` (the emulated arm) on an address that is not this machine's."""
+    loopback = is_loopback(robot_cfg.get("host"))
+    if robot_cfg.get("sim") is not None and not loopback:
+        raise DriverError(f"rig file: robot.sim describes an emulated arm, but robot.host {robot_cfg.get('host')!r} "
+                          "is not a loopback address; a real controller is not simulated. Remove robot.sim, or "
+                          "point robot.host at the emulator (127.0.0.1, handeye sim-robot --rig RIG).")
+    return loopback and sim_cameras
+
+
+def emulator_robot(raw_rig: dict):
+    """The arm the emulated controller of ``raw_rig`` runs (``handeye sim-robot --rig``): a
+    real-time :class:`SimRobot` with the rig's ``robot.sim`` settings, started exactly where a
+    session's simulated cameras expect it (:mod:`drivers.sim.emulated`)."""
+    from hybrid_handeye.drivers.sim.emulated import emulator_rig
+
+    if not isinstance(raw_rig, dict):
+        raise DriverError("rig file: expected a mapping with 'board', 'robot' and 'cameras' sections.")
+    sim_rig = emulator_rig(raw_rig)
+    if not sim_rig["cameras"]:  # no simulated camera decides a start pose: the rig's start_joints or the default
+        from hybrid_handeye.drivers.sim.robot import SimRobot
+
+        return SimRobot(sim_rig["robot"])
+    return build_rig_drivers(sim_rig).robot
 
 
 def _start_simulation(world, sim):

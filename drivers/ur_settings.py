@@ -17,6 +17,8 @@ into :class:`URSettings` with the settings kit (a wrong key, type or range is a
                                 # controller refuses it within 5 s of a protective stop)
       move_timeout_margin_s: 5  # a move taking longer than twice its planned time plus this is
                                 # stopped and reported
+      sim: {...}                # only for an emulated controller on a loopback host: the emulated
+                                # arm (drivers.sim.emulated); the driver itself ignores it
 """
 
 from __future__ import annotations
@@ -77,6 +79,7 @@ class URSettings:
     tcp_offset: tuple[float, ...] | None = setting(None, convert=_tcp_offset)
     unlock_wait_s: float = setting(6.0, lo=0)
     move_timeout_margin_s: float = setting(5.0, lo=0)
+    sim: dict | None = setting(None, help="the emulated arm behind a loopback host (drivers.sim.emulated)")
 
     @classmethod
     def parse(cls, section) -> URSettings:

@@ -69,6 +69,11 @@ def _control(server: RTDEServer, line: str) -> str:
             robot.move_to(target, speed, acc, asynchronous=True)
         except TypeError:
             robot.move_to(target, speed, acc)
+    elif cmd == "targets":  # every move the arm was sent: accepted (1/0) x y z rx ry rz speed acceleration
+        robot = getattr(server.state_source, "robot", None)
+        sent = list(getattr(robot, "commanded_targets", []))
+        return "ok " + ";".join(" ".join([str(int(c.accepted))] + [f"{v:.9g}" for v in tf.pose6_from_T(c.T_base_tcp)]
+                                         + [f"{c.speed:.9g}", f"{c.acceleration:.9g}"]) for c in sent)
     elif cmd == "stats":
         return (f"ok sent={server.packages_sent} frequency={server.requested_frequency} "
                 f"outputs={len(server.requested_outputs)}")
@@ -83,7 +88,27 @@ def _control(server: RTDEServer, line: str) -> str:
 PERFECT_ROBOT = {"kinematic_error": None, "reading_noise": None}
 
 
-def _load_source(spec: str | None, sim: bool, perfect: bool = False):
+def load_rig(path: str) -> dict:
+    """A rig file as a plain mapping (``DriverError`` naming the file when it cannot be read)."""
+    import yaml
+
+    try:
+        with open(path, encoding="utf-8") as f:
+            raw = yaml.safe_load(f)
+    except (OSError, yaml.YAMLError) as exc:
+        raise DriverError(f"cannot read the rig file {path}: {exc}") from None
+    if not isinstance(raw, dict):
+        raise DriverError(f"{path}: a rig file is a mapping with 'board', 'robot' and 'cameras' sections.")
+    return raw
+
+
+def _load_source(spec: str | None, sim: bool, perfect: bool = False, rig: str | None = None):
+    if rig:  # the rig's emulated arm, started where its simulated cameras expect it
+        from hybrid_handeye.drivers.factory import emulator_robot
+
+        robot = emulator_robot(load_rig(rig))
+        robot.connect()
+        return robot_state_source(robot)
     if sim:
         from hybrid_handeye.drivers.sim.robot import SimRobot
 
@@ -128,12 +153,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sim", action="store_true", help="stream the simulated UR5 in real time (command 'move')")
     p.add_argument("--perfect-robot", action="store_true",
                    help="with --sim: no kinematic error and no reading noise (the default is a UR5-typical arm)")
+    p.add_argument("--rig", metavar="RIG",
+                   help="stream the simulated UR5 of this rig file's robot.sim, started where its simulated "
+                        "cameras expect it (drivers.sim.emulated)")
     p.add_argument("--unlock-delay", type=float, default=0.0, metavar="S",
                    help="refuse 'unlock protective stop' for S seconds after the stop (a real UR: 5)")
     args = p.parse_args(argv)
+    if args.rig and (args.perfect_robot or args.source):
+        print("--rig takes the arm from the rig file: give its error as robot.sim.kinematic_error / reading_noise "
+              "(null for a perfect arm) instead of --perfect-robot or --source", file=sys.stderr)
+        return 2
     try:
-        source = _load_source(args.source, args.sim, args.perfect_robot)
-    except (ImportError, AttributeError, ValueError) as exc:
+        source = _load_source(args.source, args.sim, args.perfect_robot, args.rig)
+    except (ImportError, AttributeError, ValueError, DriverError) as exc:
         print(f"cannot load the state source: {exc}", file=sys.stderr)
         return 2
     try:
@@ -153,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
           f"loopback UR controller on {args.host}:{args.port} (dashboard {server.dashboard_port}); "
           "commands: pause, resume, drop, fault [protective_stop|emergency_stop|recovery], clear, "
           "power off|on|release, script_stop, program, "
-          "pose x y z rx ry rz, q q1..q6, move x y z rx ry rz [v a] (--sim), stats, quit", flush=True)
+          "pose x y z rx ry rz, q q1..q6, move x y z rx ry rz [v a] (--sim), targets, stats, quit", flush=True)
     deadline = time.monotonic() + args.duration if args.duration > 0 else None
     try:
         while deadline is None or time.monotonic() < deadline:

@@ -2,7 +2,12 @@
 
 It listens on a loopback address only (UR's fixed ports: RTDE 30004, dashboard 29999, script
 ports 30001-30003) and drives the simulated UR5 in real time, so a rig file with
-``robot: {driver: ur, host: 127.0.0.1}`` runs the real ur_rtde client against it."""
+``robot: {driver: ur, host: 127.0.0.1}`` runs the real ur_rtde client against it.
+
+``--rig RIG``: the arm is that rig's ``robot.sim`` (seed, kinematic error, ...), started where
+the rig's simulated cameras expect it, and it listens on the rig's ``robot.host``; then
+``handeye acquire --rig RIG --move`` (or ``--freedrive``) in another terminal records a session
+of the emulated arm seen by the simulated cameras (:mod:`drivers.sim.emulated`)."""
 
 from __future__ import annotations
 
@@ -24,8 +29,11 @@ def _version(text: str) -> tuple[int, int, int, int]:
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--host", default="127.0.0.1",
-                        help="loopback address to listen on (127.x.y.z; default 127.0.0.1)")
+    parser.add_argument("--host", default=None,
+                        help="loopback address to listen on (127.x.y.z; default: the rig's robot.host, else 127.0.0.1)")
+    parser.add_argument("--rig", metavar="RIG", default=None,
+                        help="emulate the arm of this rig file (robot.sim), started where its simulated cameras "
+                             "see the first board pose")
     parser.add_argument("--version", default="5.11", metavar="X.Y",
                         help="controller version to report: 5.x streams at 500 Hz, 3.x (CB3) at 125 Hz")
     parser.add_argument("--duration", type=float, default=0.0, help=argparse.SUPPRESS)
@@ -37,12 +45,22 @@ def run(args) -> int:
     from hybrid_handeye.drivers.sim.controller.sources import robot_state_source
     from hybrid_handeye.drivers.sim.robot import SimRobot
 
-    host = args.host
+    rig = None
+    if args.rig:
+        from hybrid_handeye.drivers.sim.controller.__main__ import load_rig
+
+        rig = load_rig(args.rig)
+    host = args.host or str(((rig or {}).get("robot") or {}).get("host") or "127.0.0.1")
     if not host.startswith("127."):
         raise DriverError(f"--host {host!r}: the emulated controller listens on a loopback address only "
                           "(127.x.y.z, e.g. 127.0.0.1), so nothing outside this machine can reach it.")
     version = _version(args.version)
-    robot = SimRobot({"driver": "sim", "sim": {"realtime": True}})
+    if rig is not None:
+        from hybrid_handeye.drivers.factory import emulator_robot
+
+        robot = emulator_robot(rig)
+    else:
+        robot = SimRobot({"driver": "sim", "sim": {"realtime": True}})
     robot.connect()
     server = RTDEServer(state_source=robot_state_source(robot), controller_version=version, host=host,
                         script_ports=SCRIPT_PORTS)
@@ -52,8 +70,12 @@ def run(args) -> int:
         raise DriverError(f"cannot listen on {host} (ports {RTDE_PORT}, {DASHBOARD_PORT}, "
                           f"{', '.join(map(str, SCRIPT_PORTS))}): {exc}. Another controller or emulator "
                           "holds them; stop it, or use another address such as --host 127.0.0.2.") from None
-    print(f"emulated UR controller {'.'.join(map(str, version))} (simulated UR5) on {host}; "
-          f"point a rig file at it with\n  robot: {{driver: ur, host: {host}}}\nCtrl-C to stop.", flush=True)
+    if rig is not None:
+        print(f"emulated UR controller {'.'.join(map(str, version))} on {host}: the arm of {args.rig}; run\n"
+              f"  handeye acquire --rig {args.rig} --out REC.mcap --move\nCtrl-C to stop.", flush=True)
+    else:
+        print(f"emulated UR controller {'.'.join(map(str, version))} (simulated UR5) on {host}; "
+              f"point a rig file at it with\n  robot: {{driver: ur, host: {host}}}\nCtrl-C to stop.", flush=True)
     deadline = time.monotonic() + args.duration if args.duration > 0 else None
     try:
         while deadline is None or time.monotonic() < deadline:

@@ -2,7 +2,8 @@
 command): model, serial and version queries, robot and safety modes, power on/off and brake
 release, the program's state and ``stop``, remote control, closing popups, and unlocking a
 protective stop (refused within ``unlock_delay_s`` of the stop, as a real controller refuses
-within 5 s)."""
+within 5 s); and one command a real controller does not have, ``sim hand_guide`` (the simulated
+operator's hand on an arm in teach mode, :mod:`drivers.sim.emulated`)."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from hybrid_handeye.drivers.sim.faults import ROBOT_MODE_IDLE, ROBOT_MODE_POWER_
 if TYPE_CHECKING:
     from hybrid_handeye.drivers.sim.controller.server import RTDEServer
 
+HAND_COMMAND = "sim hand_guide"  # not a UR command: the emulator's simulated hand
 GREETING = b"Connected: Universal Robots Dashboard Server\n"
 
 
@@ -81,7 +83,34 @@ def reply(server: RTDEServer, cmd: str) -> str:
         return "closing safety popup" if "safety" in cmd else "closing popup"
     if cmd == "quit":
         return "Disconnected"
+    if cmd.startswith(HAND_COMMAND + " "):
+        return _hand_guide(server, cmd[len(HAND_COMMAND):].split())
     return f"could not understand: '{cmd}'"
+
+
+def _hand_guide(server: RTDEServer, words: list[str]) -> str:
+    """The emulator-only ``sim hand_guide x y z rx ry rz``: the simulated operator's hand moves the
+    arm to a TCP pose, which only an arm in teach mode lets it do (``drivers.sim.emulated``).
+    Answers ``hand_guide: ok q1 .. q6`` or ``hand_guide: refused (why)``."""
+    import math
+
+    from hybrid_handeye import transforms as tf
+    from hybrid_handeye.drivers.errors import DriverError
+
+    robot = server.robot
+    try:
+        values = [float(w) for w in words]
+    except ValueError:
+        values = []
+    if len(values) != 6 or not all(math.isfinite(v) for v in values):
+        return "hand_guide: refused (give six numbers: x y z rx ry rz)"
+    if robot is None or not hasattr(robot, "drag_to"):
+        return "hand_guide: refused (no simulated arm: start the controller with --sim)"
+    try:
+        q = robot.drag_to(tf.T_from_pose6(values))
+    except DriverError as exc:
+        return f"hand_guide: refused ({exc})"
+    return "hand_guide: ok " + " ".join(f"{v:.12g}" for v in q)
 
 
 def _power(server: RTDEServer, cmd: str) -> str:

@@ -26,8 +26,9 @@ class ServerProcess:
                  controller_version: str = "5.11.1.108318", startup_timeout_s: float = 15.0,
                  bind_retry_s: float = 10.0, source: str | None = None, sim: bool = False,
                  unlock_delay_s: float = 0.0, host: str = "127.0.0.1", script_ports: bool = False,
-                 perfect_robot: bool = False):
+                 perfect_robot: bool = False, rig: str | None = None):
         self.host = host
+        self.rig = None if rig is None else str(rig)  # a rig file: its emulated arm (drivers.sim.emulated)
         self.perfect_robot = perfect_robot  # with sim: no kinematic error, no reading noise
         self.script_ports = script_ports
         self.source = source
@@ -47,6 +48,7 @@ class ServerProcess:
                "--bind-retry", str(self.bind_retry_s), "--unlock-delay", str(self.unlock_delay_s)]
         cmd += ["--source", self.source] if self.source else []
         cmd += ["--sim"] if self.sim else []
+        cmd += ["--rig", self.rig] if self.rig else []
         cmd += ["--perfect-robot"] if self.perfect_robot else []
         cmd += ["--script-ports"] if self.script_ports else []
         cmd += ["--dashboard-port", str(self.dashboard_port)] if self.dashboard_port else ["--no-dashboard"]

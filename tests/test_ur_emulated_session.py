@@ -1,0 +1,198 @@
+"""A whole ``handeye acquire`` session through the real ur_rtde client: the emulated UR controller
+(a child process) runs the rig's simulated arm, the session's simulated cameras see that arm
+through its mirror (drivers.sim.emulated), the recording solves to the simulated truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+from hybrid_handeye import transforms as tf
+from hybrid_handeye.acquire.progress import estimate
+from hybrid_handeye.acquire.session import Session
+from hybrid_handeye.drivers.errors import DriverError
+from hybrid_handeye.drivers.factory import build_rig_drivers, emulator_robot
+from hybrid_handeye.drivers.sim.example import example_rig
+from hybrid_handeye.recordings.reader import open_recording
+from hybrid_handeye.recordings.rig import parse_rig
+
+from tests.fakes.rtde import emulated_controller
+
+pytest.importorskip("rtde_control")
+
+
+def emulated_rig(host: str, **sections) -> dict:
+    """The example cell at 640x480 on an emulated UR at ``host``: a UR5-typical arm error,
+    2 board poses x 4 moves."""
+    raw = example_rig(640, 480)
+    raw["robot"] = {"driver": "ur", "host": host, "sim": {"seed": 3}}
+    raw["plan"] = {"groups": 2, "moves_per_group": 4, "min_angle_deg": 15, "max_angle_deg": 30}
+    raw["motion"] = {"speed_m_s": 0.5, "acceleration_m_s2": 1.5, "max_speed_m_s": 0.5,
+                     "max_acceleration_m_s2": 2.0, "max_distance_from_start_m": 0.5,
+                     "max_rotation_from_start_deg": 70}
+    raw["capture"] = {"settle_s": 0.05}
+    raw.update(sections)
+    return raw
+
+
+def _run(raw, out, **kw) -> tuple[Session, list[str]]:
+    lines: list[str] = []
+    session = Session(parse_rig(raw), out, progress=lines.append, **kw)
+    session.run()
+    return session, lines
+
+
+def _targets(sp) -> list[tuple[bool, np.ndarray, float, float]]:
+    reply = sp.command("targets")
+    out = []
+    for item in filter(None, reply.split(";")):
+        v = [float(x) for x in item.split()]
+        out.append((bool(v[0]), tf.T_from_pose6(v[1:7]), v[7], v[8]))
+    return out
+
+
+@pytest.fixture(scope="module")
+def auto(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("emulated")
+    rig_file = tmp / "rig.yaml"
+    rig_file.write_text(yaml.safe_dump(emulated_rig("127.0.0.1")))
+    with emulated_controller(rig=str(rig_file), perfect_robot=False) as sp:
+        raw = emulated_rig(sp.host)
+        session, lines = _run(raw, tmp / "auto.mcap", move=True)
+        yield sp, raw, session, lines, tmp / "auto.mcap", _targets(sp), sp.command("program")
+
+
+def test_move_session_through_ur_rtde_records_every_group(auto):
+    sp, raw, session, lines, out, _, program = auto
+    rec = open_recording(out)
+    assert rec.complete
+    assert {g: len(ix) for g, ix in rec.groups().items()} == {0: 4, 1: 4}
+    for s in rec.samples(load_images=False):
+        assert set(s.views) == {"wrist", "fixed"} and all(v.accepted for v in s.views.values())
+    assert rec.meta.robot["controller_version"].startswith("5.11")
+    assert rec.meta.robot["driver"] == "ur" and rec.meta.robot["control"] is True
+    # the moves went through ur_rtde's control script on the emulator
+    assert "movel" in program and "is_pose_within_safety_limits" in program
+
+
+# the TCP error of the arm's default kinematic error (drivers/sim/robot_settings.py): ~0.75 mm RMS
+# and ~0.055 deg; the reported poses carry it, the cameras do not
+ARM_ERROR_MM, ARM_ERROR_DEG = 0.75, 0.055
+
+
+def test_move_session_solves_to_the_simulated_truth(auto):
+    _, raw, session, _, out, _, _ = auto
+    rec = open_recording(out)
+    truth = {n: np.asarray(raw["cameras"][n]["true_pose"]) for n in ("wrist", "fixed")}
+    assert set(session.summary.truth) == {"wrist", "fixed"}  # the session knows the simulated truth ...
+    assert np.allclose(rec.meta.extra["sim_truth"]["wrist"]["matrix"], truth["wrist"])  # ... and records it
+    est = estimate(rec.samples(load_images=False), "wrist", "fixed")
+    assert est.problem is None
+    # 4 sigma of the solution plus twice the arm's own error; a mount off by 5 mm or 0.5 deg fails
+    for T, name, sigma in ((est.X, "wrist", est.sigma_X), (est.Y, "fixed", est.sigma_Y)):
+        rot, trans = tf.pose_error(T, truth[name])
+        tol_mm, tol_deg = 4 * sigma[1] + 2 * ARM_ERROR_MM, 4 * sigma[0] + 2 * ARM_ERROR_DEG
+        assert trans * 1e3 < tol_mm and np.degrees(rot) < tol_deg, (name, trans * 1e3, np.degrees(rot), sigma)
+        assert tol_mm < 5.0 and tol_deg < 0.5
+    wrong = truth["wrist"].copy()
+    wrong[:3, 3] += [0.005, 0, 0]
+    assert tf.pose_error(est.X, wrong)[1] * 1e3 > 4 * est.sigma_X[1] + 2 * ARM_ERROR_MM
+
+
+def test_every_pose_the_emulator_was_sent_is_inside_the_rig_limits(auto):
+    _, raw, session, _, out, targets, _ = auto
+    m = raw["motion"]
+    T0 = tf.T_from_pose6(open_recording(out).meta.extra["T_base_tcp_start"])
+    assert len(targets) >= 2 * 4 and all(ok for ok, *_ in targets)
+    for _, T, speed, acc in targets:
+        assert np.linalg.norm(T[:3, 3] - T0[:3, 3]) <= m["max_distance_from_start_m"] + 1e-6
+        assert np.degrees(tf.rotation_angle(T[:3, :3] @ T0[:3, :3].T)) <= m["max_rotation_from_start_deg"] + 1e-4
+        assert speed <= m["max_speed_m_s"] + 1e-9 and acc <= m["max_acceleration_m_s2"] + 1e-9
+
+
+def test_freedrive_session_moves_the_emulated_arm_by_hand_in_teach_mode(tmp_path):
+    raw = emulated_rig("127.0.0.1", plan={"groups": 1, "moves_per_group": 3, "mode": "freedrive"})
+    rig_file = tmp_path / "rig.yaml"
+    rig_file.write_text(yaml.safe_dump(raw))
+    with emulated_controller(rig=str(rig_file), perfect_robot=False) as sp:
+        raw["robot"]["host"] = sp.host
+        _run(raw, tmp_path / "free.mcap", freedrive=True)
+        program = sp.command("program")
+        targets = _targets(sp)
+        hands = [c for c in sp.command("dashboard").split("|") if c.startswith("sim hand_guide")]
+    rec = open_recording(tmp_path / "free.mcap")
+    assert rec.complete and len(rec.samples(load_images=False)) >= 3
+    assert "teach_mode" in program and "end_teach_mode" in program
+    assert program.index("teach_mode") < program.index("end_teach_mode")
+    assert len(hands) >= 2  # the simulated hand moved the arm to every view after the home one ...
+    assert not [T for ok, T, *_ in targets if ok]  # ... and no move was commanded
+    poses = [s.T_base_tcp for s in rec.samples(load_images=False)]
+    assert min(np.linalg.norm(a[:3, 3] - b[:3, 3]) + tf.rotation_angle(a[:3, :3] @ b[:3, :3].T)
+               for i, a in enumerate(poses) for b in poses[i + 1:]) > 0.01
+
+
+def test_simulated_cameras_need_a_loopback_host_and_robot_sim_an_emulator():
+    raw = emulated_rig("192.168.1.10")
+    with pytest.raises(DriverError, match="robot.sim describes an emulated arm"):
+        build_rig_drivers(raw)
+    del raw["robot"]["sim"]
+    with pytest.raises(DriverError, match="loopback address"):
+        build_rig_drivers(raw)
+    raw["robot"]["host"] = "127.0.0.1"
+    raw["robot"]["sim"] = {"seed": 3, "no_such_key": 1}
+    with pytest.raises(DriverError, match="robot.sim.no_such_key"):
+        build_rig_drivers(raw)
+
+
+def test_both_processes_start_the_arm_at_the_same_joints():
+    """The example rig: the session's mirror and the emulator's arm agree before anything connects."""
+    from pathlib import Path
+
+    raw = yaml.safe_load((Path(__file__).resolve().parents[1] / "examples" / "emulated_ur_rig.yaml").read_text())
+    assert parse_rig(raw).robot["driver"] == "ur"
+    drivers = build_rig_drivers(raw)  # not connected: the mirror shows the computed start
+    arm = emulator_robot(raw)
+    mirror = drivers.world.robot
+    assert np.array_equal(mirror.joints_at(), arm.joints_at())
+    assert np.array_equal(mirror.true_T_base_tcp_at(), arm.true_T_base_tcp_at())
+    # the arm has the rig's kinematic error: the true pose is not the nominal one
+    assert 1e-5 < np.linalg.norm(arm.true_T_base_tcp_at()[:3, 3] - arm.T_base_tcp_at()[:3, 3]) < 5e-3
+    assert drivers.world.visible("wrist") > 0.9 and drivers.world.visible("fixed") > 0.9
+
+
+def test_the_simulated_hand_moves_the_emulated_arm_only_in_teach_mode():
+    from hybrid_handeye.drivers.sim.controller import dashboard
+    from hybrid_handeye.drivers.sim.controller.server import RTDEServer
+    from hybrid_handeye.drivers.sim.controller.sources import robot_state_source
+    from hybrid_handeye.drivers.sim.robot import SimRobot
+
+    robot = SimRobot({"driver": "sim", "sim": {"realtime": True}})
+    robot.connect()
+    server = RTDEServer(state_source=robot_state_source(robot))  # not started: the dashboard's replies only
+    T = robot.T_base_tcp_at()
+    T[:3, 3] += [0.03, -0.02, 0.01]
+    cmd = dashboard.HAND_COMMAND + " " + " ".join(f"{v:.12f}" for v in tf.pose6_from_T(T))
+    q0 = robot.joints_at()
+    assert dashboard.reply(server, cmd).startswith("hand_guide: refused (the arm can be moved by hand only in freedrive")
+    assert np.array_equal(robot.joints_at(), q0)  # a programmed arm does not give way to a hand
+    robot.set_freedrive(True)  # what the control script's teach_mode does
+    words = dashboard.reply(server, cmd).split()
+    assert words[:2] == ["hand_guide:", "ok"]
+    assert np.allclose([float(w) for w in words[2:]], robot.joints_at(), atol=1e-10)
+    assert np.abs(robot.T_base_tcp_at() - T).max() < 1e-9
+    assert dashboard.reply(server, dashboard.HAND_COMMAND + " 1 2 3").startswith("hand_guide: refused (give six")
+
+
+def test_sim_robot_refuses_a_rig_whose_host_is_not_loopback(tmp_path, capsys):
+    from hybrid_handeye.acquire.cli import main
+
+    rig = tmp_path / "rig.yaml"
+    raw = emulated_rig("192.168.1.10")
+    rig.write_text(yaml.safe_dump(raw))
+    assert main(["sim-robot", "--rig", str(rig)]) == 2
+    assert "loopback address only" in capsys.readouterr().err
+    raw["robot"]["host"] = "127.0.0.1"
+    raw["robot"]["sim"] = {"kinematic_error": {"link_mm": -1}}
+    rig.write_text(yaml.safe_dump(raw))
+    assert main(["sim-robot", "--rig", str(rig), "--host", "127.0.0.1"]) == 2
+    assert "robot.sim.kinematic_error.link_mm" in capsys.readouterr().err
