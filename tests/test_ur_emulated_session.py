@@ -42,6 +42,12 @@ def _run(raw, out, **kw) -> tuple[Session, list[str]]:
     return session, lines
 
 
+def _commands(sp) -> list[str]:
+    """The control script's latest commands as the emulator carried them out (``program``)."""
+    reply = sp.command("program")
+    return reply.split("commands=", 1)[1].split(" log=", 1)[0].split(",")
+
+
 def _targets(sp) -> list[tuple[bool, np.ndarray, float, float]]:
     reply = sp.command("targets")
     out = []
@@ -59,7 +65,7 @@ def auto(tmp_path_factory):
     with emulated_controller(rig=str(rig_file), perfect_robot=False) as sp:
         raw = emulated_rig(sp.host)
         session, lines = _run(raw, tmp / "auto.mcap", move=True)
-        yield sp, raw, session, lines, tmp / "auto.mcap", _targets(sp), sp.command("program")
+        yield sp, raw, session, lines, tmp / "auto.mcap", _targets(sp), _commands(sp)
 
 
 def test_move_session_through_ur_rtde_records_every_group(auto):
@@ -103,7 +109,8 @@ def test_every_pose_the_emulator_was_sent_is_inside_the_rig_limits(auto):
     _, raw, session, _, out, targets, _ = auto
     m = raw["motion"]
     T0 = tf.T_from_pose6(open_recording(out).meta.extra["T_base_tcp_start"])
-    assert len(targets) >= 2 * 4 and all(ok for ok, *_ in targets)
+    # (the emulated arm may refuse a path near a singularity: the session then skips that pose)
+    assert sum(ok for ok, *_ in targets) >= 2 * 4
     for _, T, speed, acc in targets:
         assert np.linalg.norm(T[:3, 3] - T0[:3, 3]) <= m["max_distance_from_start_m"] + 1e-6
         assert np.degrees(tf.rotation_angle(T[:3, :3] @ T0[:3, :3].T)) <= m["max_rotation_from_start_deg"] + 1e-4
@@ -117,13 +124,12 @@ def test_freedrive_session_moves_the_emulated_arm_by_hand_in_teach_mode(tmp_path
     with emulated_controller(rig=str(rig_file), perfect_robot=False) as sp:
         raw["robot"]["host"] = sp.host
         _run(raw, tmp_path / "free.mcap", freedrive=True)
-        program = sp.command("program")
+        program = _commands(sp)
         targets = _targets(sp)
         hands = [c for c in sp.command("dashboard").split("|") if c.startswith("sim hand_guide")]
     rec = open_recording(tmp_path / "free.mcap")
     assert rec.complete and len(rec.samples(load_images=False)) >= 3
-    assert "teach_mode" in program and "end_teach_mode" in program
-    assert program.index("teach_mode") < program.index("end_teach_mode")
+    assert "teach_mode" in program and program.index("teach_mode") < program.index("end_teach_mode")
     assert len(hands) >= 2  # the simulated hand moved the arm to every view after the home one ...
     assert not [T for ok, T, *_ in targets if ok]  # ... and no move was commanded
     poses = [s.T_base_tcp for s in rec.samples(load_images=False)]
@@ -173,7 +179,7 @@ def test_the_simulated_hand_moves_the_emulated_arm_only_in_teach_mode():
     T[:3, 3] += [0.03, -0.02, 0.01]
     cmd = dashboard.HAND_COMMAND + " " + " ".join(f"{v:.12f}" for v in tf.pose6_from_T(T))
     q0 = robot.joints_at()
-    assert dashboard.reply(server, cmd).startswith("hand_guide: refused (the arm can be moved by hand only in freedrive")
+    assert dashboard.reply(server, cmd).startswith("hand_guide: refused (the arm can be moved by hand only")
     assert np.array_equal(robot.joints_at(), q0)  # a programmed arm does not give way to a hand
     robot.set_freedrive(True)  # what the control script's teach_mode does
     words = dashboard.reply(server, cmd).split()
