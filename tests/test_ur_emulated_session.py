@@ -189,6 +189,40 @@ def test_the_simulated_hand_moves_the_emulated_arm_only_in_teach_mode():
     assert dashboard.reply(server, dashboard.HAND_COMMAND + " 1 2 3").startswith("hand_guide: refused (give six")
 
 
+def test_teach_mode_ends_with_the_control_program():
+    import time
+
+    from hybrid_handeye.drivers.sim.controller import dashboard
+    from hybrid_handeye.drivers.sim.controller.program import ControlProgram
+    from hybrid_handeye.drivers.sim.controller.script import ControlScript
+    from hybrid_handeye.drivers.sim.controller.server import RTDEServer
+    from hybrid_handeye.drivers.sim.controller.sources import robot_state_source
+    from hybrid_handeye.drivers.sim.robot import SimRobot
+
+    from tests.fakes.rtde import wait_until
+
+    robot = SimRobot({"driver": "sim", "sim": {"realtime": True}})
+    robot.connect()
+    server = RTDEServer(state_source=robot_state_source(robot), dashboard_port=None)
+    names = ("movel", "stopl", "is_pose_within_safety_limits", "is_steady", "get_tcp_offset", "teach_mode",
+             "end_teach_mode", "stop_script")
+    prog = ControlProgram(server, ControlScript({n: i + 1 for i, n in enumerate(names)}, 0, 0), robot).start()
+    server.program = prog
+    try:
+        server.store_inputs({"input_int_register_0": names.index("teach_mode") + 1})
+        assert wait_until(lambda: robot.freedrive, 5.0)
+        server.store_inputs({"input_int_register_0": 0})
+        time.sleep(0.05)
+        pose = " ".join(f"{v:.12f}" for v in tf.pose6_from_T(robot.T_base_tcp_at()))
+        assert dashboard.reply(server, f"{dashboard.HAND_COMMAND} {pose}").startswith("hand_guide: ok")
+        server.store_inputs({"input_int_register_0": names.index("stop_script") + 1})
+        assert wait_until(lambda: not prog.running, 5.0) and prog.ended == "stopScript"
+        assert wait_until(lambda: not robot.freedrive, 5.0)
+        assert dashboard.reply(server, f"{dashboard.HAND_COMMAND} {pose}").startswith("hand_guide: refused")
+    finally:
+        prog.end("test over")
+
+
 def test_sim_robot_refuses_a_rig_whose_host_is_not_loopback(tmp_path, capsys):
     from hybrid_handeye.acquire.cli import main
 

@@ -19,7 +19,8 @@ Carried out: ``movel`` (synchronous or asynchronous), ``stopl``, ``is_pose_withi
 the program with a message naming it (the emulator does not pretend to run what it does not
 model), as does a refused move (the controller's runtime error). A protective or emergency
 stop, power off or ``stop`` from the dashboard or pendant ends the program: the client must
-upload it again (``reuploadScript``)."""
+upload it again (``reuploadScript``). A program that ends takes its motion and its teach mode
+with it."""
 
 from __future__ import annotations
 
@@ -138,7 +139,12 @@ class ControlProgram:
         if not self.ended:
             self.ended = "stopped"
         self._move_running = False
-        self.robot.stop()  # a program that ends takes its motion with it
+        self.robot.stop()  # a program that ends takes its motion with it ...
+        if getattr(self.robot, "freedrive", False):  # ... and its teach mode: no hand moves the arm then
+            try:
+                self.robot.set_freedrive(False)
+            except DriverError:
+                pass
         print(f"loopback controller: the control program ended ({self.ended})", file=sys.stderr, flush=True)
 
     def _process(self, cmd: int) -> bool:
