@@ -8,9 +8,9 @@ Drivers (``driver:`` key; ``sim`` when left out):
 - ``robot.driver``: ``sim`` -> :class:`drivers.sim.robot.SimRobot` in a :class:`SimWorld`;
   ``ur`` -> ``drivers.ur.URRobot(robot_cfg)``.
 - ``cameras.<name>.driver``: ``sim`` -> :class:`drivers.sim.camera.SimCamera` in the same world
-  (needs the simulated robot, or an emulated UR: below); ``oak`` -> ``drivers.oak.OakCamera(name, cfg)``; ``opencv`` ->
-  ``drivers.opencv_camera.OpenCVCamera(name, cfg)``. Hardware drivers are imported only when a
-  rig names them.
+  (needs the simulated robot, or an emulated UR: below); ``oak`` ->
+  ``drivers.oak.OakCamera(name, cfg)``; ``opencv`` -> ``drivers.opencv_camera.OpenCVCamera(name, cfg)``.
+  Hardware drivers are imported only when a rig names them.
 
 Simulated rig settings and their defaults (``robot``: parsed by
 :class:`drivers.sim.robot_settings.SimRobotSettings`, whose docstring explains the robot's error
