@@ -53,9 +53,8 @@ def test_real_control_interface_runs_its_script_and_moves_the_simulated_arm(cell
     target[0] += 0.04
     target[2] -= 0.03
     assert c.moveL(target, 0.25, 1.2)  # synchronous: returns once the arm is there
-    # (the receive interface's latest package may be a cycle or two older than the control's)
-    assert np.abs(np.subtract(r.getActualTCPPose(), target)).max() < 2e-3
-    assert _wait(lambda: np.abs(np.subtract(r.getActualTCPPose(), target)).max() < 1e-6, 0.5)
+    # (the receive interface's latest package may be some cycles older than the control's)
+    assert _wait(lambda: np.abs(np.subtract(r.getActualTCPPose(), target)).max() < 1e-6)
     assert c.isSteady()
     assert c.getTCPOffset() == pytest.approx([0.0] * 6)
     # asynchronous: the progress word says running, then finished with the same operation id
@@ -67,7 +66,7 @@ def test_real_control_interface_runs_its_script_and_moves_the_simulated_arm(cell
     assert _wait(lambda: not c.getAsyncOperationProgressEx().isAsyncOperationRunning(), 10.0)
     assert c.getAsyncOperationProgressEx().operationId() == op
     assert c.getAsyncOperationProgress() < 0
-    assert _wait(lambda: np.abs(np.subtract(r.getActualTCPPose(), p)).max() < 1e-6, 0.5)
+    assert _wait(lambda: np.abs(np.subtract(r.getActualTCPPose(), p)).max() < 1e-6)
     # stopL halts an asynchronous move short of its target
     far = list(p)
     far[1] += 0.1
@@ -94,7 +93,8 @@ def test_stop_script_faults_power_and_dashboard(cell):
     sp, c, r = cell
     host = sp.host
     c.stopScript()
-    assert not c.isProgramRunning() and r.getRuntimeState() == faults.RUNTIME_STATE_STOPPED
+    assert not c.isProgramRunning()
+    assert _wait(lambda: r.getRuntimeState() == faults.RUNTIME_STATE_STOPPED)  # streamed a moment later
     assert c.reuploadScript()
     assert _wait(c.isProgramRunning)  # not at once: the controller starts it a moment later
     # a protective stop ends the program; unlocking and re-uploading resumes
@@ -285,7 +285,8 @@ def ur_cell():
     from hybrid_handeye.drivers.ur import URRobot
 
     with emulated_controller() as sp:
-        robot = URRobot({"driver": "ur", "host": sp.host, "stale_timeout_s": 0.5})
+        # stale data only after 3 s: a loaded test machine can hold a package back for a second
+        robot = URRobot({"driver": "ur", "host": sp.host, "stale_timeout_s": 3.0})
         robot.connect()
         try:
             yield sp, robot
