@@ -56,7 +56,7 @@ def idle_drop(sp, robot) -> None:
     robot.reconnect()
     T = nudge(robot, dz=0.02)
     robot.move_to(T, 0.25, 1.2)
-    error = np.abs(robot.state().T_base_tcp[:3, 3] - T[:3, 3]).max()
+    error = settled_error(robot, T)
     say("idle", host=sp.host, message=message, old_alive=old.alive, old_why=old.gone, program_after_drop=program,
         new_process=robot._ctl is not old, error_mm=1e3 * float(error))
 
@@ -86,6 +86,16 @@ def mid_move_drop(sp, robot) -> None:
         travel_mm=1e3 * float(np.linalg.norm(T[:3, 3] - start[:3, 3])))
 
 
+def settled_error(robot, T, timeout_s: float = 3.0) -> float:
+    """How far (m) the reported position ends from ``T`` once the streamed state has caught up
+    with the finished move (the receive interface's latest package can lag on a loaded machine)."""
+    def error():
+        return float(np.abs(robot.state().T_base_tcp[:3, 3] - T[:3, 3]).max())
+
+    wait_until(lambda: error() < 1e-4, timeout_s)
+    return error()
+
+
 def crashed_interface(sp, robot) -> None:
     old = robot._ctl
     os.kill(old.proc.pid, signal.SIGINT)  # Ctrl-C reaches the process group: the driver must still stopL
@@ -95,7 +105,7 @@ def crashed_interface(sp, robot) -> None:
     robot.reconnect()
     T = nudge(robot, dz=-0.02)
     robot.move_to(T, 0.25, 1.2)
-    error = np.abs(robot.state().T_base_tcp[:3, 3] - T[:3, 3]).max()
+    error = settled_error(robot, T)
     say("crash", survived_ctrl_c=survived_ctrl_c, message=message, error_mm=1e3 * float(error))
 
 
