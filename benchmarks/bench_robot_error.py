@@ -11,7 +11,15 @@ the pose-level ML (``--method`` auto on PnP board poses, ``ml``); the ratio eiv 
 <= 1 at every level, <= 0.3 at zero); the RMS reported 1-sigma / the Monte Carlo RMS error
 (target 0.8-1.2).
 
+A second table: the robot's KINEMATIC error (a perturbed arm whose reported poses are nominal
+forward kinematics, calibrate.synthetic's ``robot_error_mm``: the error is pose-dependent and
+the same in every session), one arm drawn per trial. Per level and ``--kinematics`` mode (off:
+the arm's poses as independent observations only; consider: the DH prior in the 1-sigma;
+estimate: DH corrections solved for): the RMS error against the truth and the RMS reported
+1-sigma / that error (target 0.8-1.5 with consider and estimate; off shows the bias it misses).
+
     .venv/bin/python benchmarks/bench_robot_error.py [--trials 8] [--levels 0 0.2 0.5 1]
+                     [--kinematic-trials 6] [--kinematic-levels 0.2 0.5 1]
 """
 
 from __future__ import annotations
@@ -48,12 +56,42 @@ def run_level(level_mm: float, trials: int, seed: int) -> dict:
     return {k: {n: np.sqrt(np.mean(np.square(v), axis=0)) for n, v in d.items()} for k, d in acc.items()}
 
 
+KIN_MODES = ("off", "consider", "estimate")
+
+
+def run_kinematic(level_mm: float, trials: int, seed: int) -> dict:
+    acc = {m: {"wrist": [], "fixed": []} for m in KIN_MODES}
+    for k in range(trials):
+        ds, truth = simulate(n_groups=5, per_group=10, noise_px=0.3, rng=seed, noise_rng=1000 + k,
+                             robot_error_mm=level_mm, robot_rng=3000 + k)
+        for m in KIN_MODES:
+            res = solve_image_level(ds, None, BundleOptions(empirical_sigma=False, kinematics=m))
+            for n in ("wrist", "fixed"):
+                rot, tr = tf.pose_error(res.T(n), truth.cameras[n])
+                c = res.cameras[n]
+                acc[m][n].append((tr * 1e3, np.degrees(rot), c.sigma_translation_mm, c.sigma_rotation_deg))
+    return {m: {n: np.sqrt(np.mean(np.square(v), axis=0)) for n, v in d.items()} for m, d in acc.items()}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--trials", type=int, default=8)
-    p.add_argument("--levels", type=float, nargs="+", default=[0.0, 0.2, 0.5, 1.0])
+    p.add_argument("--levels", type=float, nargs="*", default=[0.0, 0.2, 0.5, 1.0])
     p.add_argument("--seed", type=int, default=100)
+    p.add_argument("--kinematic-seed", type=int, default=1)  # a geometry inside the simulated UR5's reach
+    p.add_argument("--kinematic-trials", type=int, default=6)
+    p.add_argument("--kinematic-levels", type=float, nargs="*", default=[0.2, 0.5, 1.0])
     a = p.parse_args(argv)
+    if a.kinematic_levels:
+        print("kinematic error mm | camera | mode | error mm / deg | sigma/error mm | sigma/error deg")
+        for level in a.kinematic_levels:
+            r = run_kinematic(level, a.kinematic_trials, a.kinematic_seed)
+            for n in ("wrist", "fixed"):
+                for m in KIN_MODES:
+                    e = r[m][n]
+                    print(f"{level:g} | {n} | {m} | {e[0]:.3f} / {e[1]:.4f} | {e[2] / e[0]:.2f} | {e[3] / e[1]:.2f}",
+                          flush=True)
+        print("targets: sigma/error 0.8-1.5 with consider and estimate; estimate's error below off's\n")
     print("level mm | camera | eiv mm / deg | exact mm / deg | ml mm / deg | eiv/ml mm | eiv/ml deg | "
           "sigma/spread mm | sigma/spread deg")
     for level in a.levels:

@@ -62,6 +62,10 @@ def add_arguments(parser) -> None:
     img.add_argument("--no-robot-error", action="store_true",
                      help="take the arm's poses (T_base_tcp) as exact; default: each is an observation whose noise "
                           "(robot translation and rotation) is estimated with the pixel noise")
+    img.add_argument("--kinematics", choices=("auto", "estimate", "consider", "off"), default=None,
+                     help="the robot's kinematic error, from the recorded joints: estimate small DH corrections "
+                          "(prior: robot.kinematic_accuracy), consider (only widen the 1-sigma by it), off, or auto "
+                          "(default: estimate where the data support it, else consider)")
     img.add_argument("--no-empirical-sigma", action="store_true",
                      help="skip the empirical 1-sigma (a jackknife of the solve) reported beside the model's")
     img.add_argument("--outlier-factor", type=float, default=None, metavar="F",
@@ -121,7 +125,7 @@ def run(args) -> int:
 
 IMAGE_OPTIONS = ("refine_intrinsics", "board_mount", "workers", "detector_param", "use_recorded_detections",
                  "use_rejected_views", "min_corners", "loss", "loss_scale_px", "no_board_scale_check",
-                 "outlier_factor", "estimate_board_scale", "no_robot_error", "no_empirical_sigma")
+                 "outlier_factor", "estimate_board_scale", "no_robot_error", "no_empirical_sigma", "kinematics")
 
 
 def refuse_image_options(args, path: Path) -> None:
@@ -246,6 +250,9 @@ def summary(result, written: Path) -> str:
         if c.sigma_rotation_deg is not None and c.sigma_translation_mm is not None:
             line += f"  (1-sigma {c.sigma_translation_mm:.3f} mm, {c.sigma_rotation_deg:.4f} deg"
             emp = c.extra.get("sigma_empirical")
+            kin = c.extra.get("sigma_robot_kinematics")
+            if kin:
+                line += f"; robot kinematics' share {kin['translation_mm']:.3f} mm, {kin['rotation_deg']:.4f} deg"
             if emp:
                 line += f"; empirical {emp['translation_mm']:.3f} mm, {emp['rotation_deg']:.4f} deg"
             line += ")"
@@ -255,6 +262,11 @@ def summary(result, written: Path) -> str:
         lines.append(f"  noise estimated: corners {noise['pixel_px']:.3f} px, arm "
                      f"{noise['robot_translation_mm']:.3f} mm / {noise['robot_rotation_deg']:.4f} deg per axis "
                      "(RMS over the tool axes)")
+    kin = result.extra.get("robot_kinematics") or {}
+    if kin:
+        what = ("estimated (DH corrections)" if kin.get("applied") else
+                "in the 1-sigma, not estimated" if kin.get("mode") not in (None, "off") else "not modelled")
+        lines.append(f"  robot kinematics: {what}" + (f": {kin['why']}" if kin.get("why") else ""))
     loop = result.record.loop if result.record is not None else None
     if loop is not None:
         lines.append(f"  residual AXB vs YC: RMS {loop.translation_mm_rms:.3f} mm, {loop.rotation_deg_rms:.4f} deg "

@@ -72,6 +72,8 @@ class Dataset:
     warnings: list[str] = field(default_factory=list)
     image_loader: Callable | None = field(default=None, repr=False)  # (view) -> image array or None
     primary_detector: str = ""  # the configured detector's name (views with another one needed a fallback)
+    joints: dict[int, np.ndarray] = field(default_factory=dict)  # sample -> (6,) rad (recordings only)
+    robot: dict = field(default_factory=dict)  # the recorded robot (model, tcp_offset) and "rig": its rig section
 
     def intrinsics(self, camera: str) -> CameraIntrinsics:
         return self.cameras[camera].intrinsics
@@ -365,6 +367,7 @@ def dataset_from_session(meta, samples, source: str = "", options: LoadOptions |
     _check_intrinsics(f"recording {source}", cams)
     views: list[View] = []
     table: dict[int, tuple[int, np.ndarray]] = {}
+    joints: dict[int, np.ndarray] = {}
     warnings: list[str] = []
     pending: list[tuple[str, int, int, np.ndarray, bytes]] = []
     fallback = 0
@@ -406,6 +409,7 @@ def dataset_from_session(meta, samples, source: str = "", options: LoadOptions |
         A = np.asarray(smp.T_base_tcp, dtype=float)
         s, g = int(smp.index), int(smp.group)
         table[s] = (g, A)
+        joints[s] = np.asarray(smp.joints, dtype=float)
         for cam, cv in smp.views.items():
             if cam not in cams:
                 continue
@@ -447,7 +451,8 @@ def dataset_from_session(meta, samples, source: str = "", options: LoadOptions |
         warnings.append(f"{fallback} views had no stored image; their recorded detections were used.")
     not_seen = {c: len(table) - sum(1 for v in views if v.camera == c) for c in cams}
     return Dataset(board=rig.board, cameras=cams, views=views, samples=table, source=source, not_seen=not_seen,
-                   warnings=warnings, image_loader=image_loader, primary_detector=primary)
+                   warnings=warnings, image_loader=image_loader, primary_detector=primary, joints=joints,
+                   robot={**dict(getattr(meta, "robot", None) or {}), "rig": dict(rig.robot)})
 
 
 def _ticker(progress, total: int | None) -> Callable[[], None] | None:

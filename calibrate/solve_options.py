@@ -41,7 +41,8 @@ class SolveOptions:
 
         load = LoadOptions(detector_params=parse_detector_params(getattr(args, "detector_param", None)),
                            **given("workers", "use_recorded_detections", "use_rejected_views", "min_corners"))
-        bundle = BundleOptions(**given("board_mount", "refine_intrinsics", "loss", "loss_scale_px", "outlier_factor"),
+        bundle = BundleOptions(**given("board_mount", "refine_intrinsics", "loss", "loss_scale_px", "outlier_factor",
+                                       "kinematics"),
                                check_board_scale=not getattr(args, "no_board_scale_check", False),
                                estimate_board_scale=bool(getattr(args, "estimate_board_scale", False)),
                                robot_error=not getattr(args, "no_robot_error", False),

@@ -11,7 +11,8 @@ robot reports; its joints come from the nominal UR5's inverse kinematics (the ar
 :data:`ARM_MOUNT`), the true pose (what the cameras see, ``Truth.T_base_tcp``) from a perturbed
 parameter set, and the reported pose carries reading noise: :data:`kinematics.UR5_TYPICAL_ERROR`
 scaled so that the RMS of the reported minus true TCP position over the dataset's samples is
-``robot_error_mm`` (realised in ``Truth.robot_error_mm``).
+``robot_error_mm`` (realised in ``Truth.robot_error_mm``). The dataset then holds the joints
+(``Dataset.joints``) and names the robot (a UR5, the flange as the TCP), as a recording does.
 """
 
 from __future__ import annotations
@@ -166,17 +167,21 @@ def simulate(wrist: int = 1, fixed: int = 1, n_groups: int = 5, per_group: int =
                 emit(g, s, Y0 @ T_cam_board @ tf.inv_T(Z))
                 s += 1
     if pending:
-        A_true, A_reported, truth.arm, truth.robot_error_mm = _real_arm(
+        A_true, A_reported, truth.arm, truth.robot_error_mm, qs = _real_arm(
             np.stack([A for _, _, A in pending]), robot_error_mm, robot_rng)
         for (g, s, _), At, Ar in zip(pending, A_true, A_reported, strict=True):
             observe(g, s, At, Ar)
+        joints = {s: q for (_, s, _), q in zip(pending, qs, strict=True)}
+        robot = {"model": "UR5", "tcp_offset": [0.0] * 6}  # the flange is the TCP
+        return Dataset(board=board, cameras=cams, views=views, samples=samples, source="synthetic", joints=joints,
+                       robot=robot), truth
     return Dataset(board=board, cameras=cams, views=views, samples=samples, source="synthetic"), truth
 
 
 def _real_arm(A: np.ndarray, error_mm: float, rng):
     """The true and reported poses of a real arm asked for poses ``A`` (N, 4, 4), its error
     :data:`kinematics.UR5_TYPICAL_ERROR` scaled to an RMS TCP position error of ``error_mm``:
-    ``(A_true, A_reported, true parameters, realised RMS mm)``."""
+    ``(A_true, A_reported, true parameters, realised RMS mm, joints (N, 6))``."""
     rng = np.random.default_rng(rng)
     nominal = kinematics.ArmKinematics()
     mount_inv = tf.inv_T(ARM_MOUNT)
@@ -209,7 +214,7 @@ def _real_arm(A: np.ndarray, error_mm: float, rng):
     A_true = A @ tf.inv_T(A_nominal) @ A_true
     A_reported = shape.scaled(k).read(A, np.random.default_rng(noise_seed))
     rms = math.sqrt(float(np.mean(np.sum((A_reported[:, :3, 3] - A_true[:, :3, 3]) ** 2, axis=1))))
-    return A_true, A_reported, params, rms * 1e3
+    return A_true, A_reported, params, rms * 1e3, qs
 
 
 def _observe(cam, g, s, A, T_cam_board, P, intr, noise_px, rng, min_corners) -> View | None:

@@ -77,6 +77,9 @@ class URSettings:
     tcp_offset: tuple[float, ...] | None = setting(None, convert=_tcp_offset)
     unlock_wait_s: float = setting(6.0, lo=0)
     move_timeout_margin_s: float = setting(5.0, lo=0)
+    # the arm's stated kinematic accuracy {link_mm, twist_deg, joint_zero_deg}: read by the solve
+    # (calibrate/bundle/kinematic.py), not by the driver
+    kinematic_accuracy: dict | None = setting(None)
 
     @classmethod
     def parse(cls, section) -> URSettings:

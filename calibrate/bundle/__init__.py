@@ -18,6 +18,9 @@ gets a 6-dof correction with a prior of the robot's noise per tool axis, and the
 (calibrate/bundle/robot.py), so the solve goes from the plain bundle adjustment (pixel noise
 dominates) to the pose-level maximum likelihood (robot error dominates) and the 1-sigma holds
 the robot's share. Beside it an empirical 1-sigma (calibrate/bundle/empirical.py, a jackknife).
+The robot's kinematic error (``kinematics``, calibrate/bundle/kinematic.py): from the recorded
+joints, small DH corrections with a prior of the arm's stated accuracy, estimated where the data
+support it, else only in the 1-sigma (consider parameters).
 
 Pose perturbations follow calibrate/result.py: ``t = t_est + dt`` (additive, parent frame) and
 ``R = exp(dphi) R_est`` (left), so the 6x6 blocks of ``s^2 (J^T W J)^-1`` at the solution are
@@ -25,7 +28,7 @@ the covariances ``CameraResult.set_sigma_from_covariance`` takes.
 
 Modules: ``camera`` (the projection), ``options``, ``initialise`` (PnP and the closed forms),
 ``problem`` (residuals, Jacobian, normal equations on calibrate/lsq.py, the LM solve), ``robot``
-(the arm-pose terms of the problem), ``empirical`` (the jackknife 1-sigma),
+(the arm-pose terms of the problem), ``kinematic`` (the DH corrections), ``empirical`` (the jackknife 1-sigma),
 ``diagnostics`` (the checks after the solve and their messages), ``result``, ``adjust`` (the
 rounds of solve and outlier rejection: :func:`bundle_adjust`).
 """

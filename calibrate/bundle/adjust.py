@@ -21,6 +21,7 @@ from hybrid_handeye.calibrate.bundle.diagnostics import (
 )
 from hybrid_handeye.calibrate.bundle.empirical import disagreement_warnings, empirical_sigma
 from hybrid_handeye.calibrate.bundle.initialise import initialise
+from hybrid_handeye.calibrate.bundle.kinematic import initial_mode, kinematic_summary, supports_estimation
 from hybrid_handeye.calibrate.bundle.options import BundleOptions
 from hybrid_handeye.calibrate.bundle.problem import Problem
 from hybrid_handeye.calibrate.bundle.result import BundleResult
@@ -116,7 +117,12 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
     active = usable & init.view_ok
     keep: dict[int, np.ndarray] = {}  # view -> corners kept (only views that lost some)
     history = []
-    max_rounds = 12 if opts.robot_error else 6
+    kin_mode, kin_model, kin_why = initial_mode(dataset, opts)
+    if kin_mode == "estimate":
+        state.kin = np.zeros(len(kin_model.index))
+    kin_pending = kin_mode == "auto"  # decided once the solve with the correction held at 0 has settled
+    uncorrected = None
+    max_rounds = (12 + 3 * kin_pending) if opts.robot_error else 6
     scale = float(opts.loss_scale_px) if opts.loss_scale_px else 1.0
     noise = INITIAL_NOISE if opts.robot_error else None
     for round_ in range(max_rounds):
@@ -168,6 +174,14 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
                 state.drop_unobserved(views, active)
                 changed = True
         if not (changed or rescale):
+            if kin_pending and not last and prob.kin is not None:
+                kin_pending = False
+                applied, kin_why = supports_estimation(prob)
+                if applied:
+                    uncorrected = {n: T.copy() for n, T in state.cams.items()}  # through the nominal kinematics
+                    state.kin = np.zeros(len(prob.kin.index))
+                    state = state.copy_state()
+                    continue
             break
         state = state.copy_state()
     cov, sigma_px, H_ok = prob.covariance()
@@ -220,7 +234,18 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
                             robot_rotation_deg_tool_xyz=[float(np.degrees(v)) for v in sr])
     cams_cov = {n: cov[("cam", n)] for n in state.cams}
     emp = empirical_sigma(dataset, prob, active, P_all, keep) if opts.empirical_sigma else {}
-    warnings += disagreement_warnings(emp, cams_cov)
+    kin_info, seen = {"mode": "off", "applied": False, "why": kin_why}, {}
+    if prob.kin is not None:  # the kinematic parameters' share (consider covariance or posterior)
+        if kin_pending:
+            kin_why = "auto: the solve did not settle before the correction could be decided; not estimated"
+        shares, seen, kin_info = kinematic_summary(prob, kin_mode, kin_why)
+        warnings += [kin_info["warning"]] if "warning" in kin_info else []
+        if uncorrected is not None and prob.kin_estimate:
+            kin_info["uncorrected"] = {n: T.tolist() for n, T in uncorrected.items() if n in state.cams}
+    # the jackknife sees no session-wide kinematic bias: compared with the share it can see
+    warnings += disagreement_warnings(emp, {n: c + seen.get(n, 0.0) for n, c in cams_cov.items()})
+    if prob.kin is not None:
+        cams_cov = {n: c + shares[n] if n in shares else c for n, c in cams_cov.items()}
     board_cov = {k[1]: v for k, v in cov.items() if k[0] == "board"}
     isig = {n: {"fx": s[0], "fy": s[1], "cx": s[2], "cy": s[3], "dist": list(s[4:])}
             for (kind, n), s in cov.items() if kind == "intr"}
@@ -233,7 +258,7 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
         view_rms=rms, view_flagged=flagged, camera_rms=camera_rms, sigma_px=sigma_px, convergence=convergence,
         options=opts, warnings=warnings + init.warnings, initial=initial_cams, samples_used=len(used_samples),
         corner_keep={i: m for i, m in keep.items() if not flagged[i]}, board_scale=board_scale_info,
-        intrinsics_check=intr_check, noise=noise_levels, empirical_sigma=emp)
+        intrinsics_check=intr_check, noise=noise_levels, empirical_sigma=emp, kinematics=kin_info)
     n_rej = sum(int((~m).sum()) for m in res.corner_keep.values())
     if n_rej:
         res.warnings.append(f"{n_rej} outlier corner(s) in {len(res.corner_keep)} view(s) were left out.")

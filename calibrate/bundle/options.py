@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from hybrid_handeye.calibrate.bundle.kinematic import KINEMATICS_MODES, KinematicAccuracy
 from hybrid_handeye.calibrate.errors import CalibrationInputError
 from hybrid_handeye.calibrate.lsq import LOSSES
 
@@ -46,6 +47,10 @@ class BundleOptions:
     estimate_board_scale: bool = False
     # beside the model's 1-sigma, an empirical one (jackknife over groups, or over blocks of samples)
     empirical_sigma: bool = True
+    # the robot's kinematic error (calibrate/bundle/kinematic.py): auto | estimate | consider | off
+    kinematics: str = "auto"
+    # its prior (None: the rig file's robot.kinematic_accuracy, else a typical UR5's)
+    kinematic_accuracy: KinematicAccuracy | None = None
 
     def validate(self) -> None:
         if self.board_mount not in BOARD_MOUNTS:
@@ -53,4 +58,6 @@ class BundleOptions:
                                         "(static: the board stands still in each group; tool: the tool holds it).")
         if self.loss not in LOSSES:
             raise CalibrationInputError(f"loss {self.loss!r} is not one of {', '.join(LOSSES)}.")
+        if self.kinematics not in KINEMATICS_MODES:
+            raise CalibrationInputError(f"kinematics {self.kinematics!r} is not one of {', '.join(KINEMATICS_MODES)}.")
 

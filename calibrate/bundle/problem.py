@@ -25,22 +25,25 @@ from __future__ import annotations
 import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle.camera import project_normalized
+from hybrid_handeye.calibrate.bundle.kinematic import KinematicTerms
 from hybrid_handeye.calibrate.bundle.options import N_REFINED_DIST, BundleOptions
-from hybrid_handeye.calibrate.bundle.robot import ArmPoseTerms, _chain, _cross_rows
+from hybrid_handeye.calibrate.bundle.robot import _chain, _cross_rows
 from hybrid_handeye.calibrate.lsq import BlockArrow, robust_weights
 from hybrid_handeye.recordings.rig import CameraIntrinsics
 
 
 class State:
-    def __init__(self, cams, boards, intr, tcp=None):
+    def __init__(self, cams, boards, intr, tcp=None, kin=None):
         self.cams = cams  # name -> 4x4
         self.boards = boards  # group or "tool" -> 4x4
         self.intr = intr  # name -> CameraIntrinsics
         self.tcp = tcp if tcp is not None else {}  # sample -> estimated true T_base_tcp (errors in variables)
+        self.kin = kin  # the estimated DH corrections (calibrate/bundle/kinematic.py), None: not estimated
 
     def copy_state(self):
         return State({k: v.copy() for k, v in self.cams.items()}, {k: v.copy() for k, v in self.boards.items()},
-                      dict(self.intr), {k: v.copy() for k, v in self.tcp.items()})
+                      dict(self.intr), {k: v.copy() for k, v in self.tcp.items()},
+                      None if self.kin is None else self.kin.copy())
 
     def drop_unobserved(self, views, active) -> None:
         keys = {("tool" if "tool" in self.boards else v.group) for v, a in zip(views, active) if a}
@@ -50,7 +53,7 @@ class State:
 
 # ---------------------------------------------------------------------------------------------- the problem
 
-class Problem(ArmPoseTerms):
+class Problem(KinematicTerms):
     def __init__(self, dataset, opts: BundleOptions, active: np.ndarray, state: State, P_all: np.ndarray,
                  scale: float = 1.0, keep: dict | None = None, noise: tuple[float, float, float] | None = None):
         """``noise``: ``(sigma_px, sigma_robot_translation_m, sigma_robot_rotation_rad)`` to treat the
@@ -156,6 +159,7 @@ class Problem(ArmPoseTerms):
                 cols += list(range(o, o + 6))
             self.blocks.append((rows, np.array(cols), c))
         self.state = state
+        self._kin_init(dataset, state)
 
     # -- evaluation
     def _geometry(self, st: State):
@@ -200,7 +204,7 @@ class Problem(ArmPoseTerms):
     def cost(self, st: State) -> float:
         c = self._weights(self.residuals(st))[1]
         if self.tcp_samples:
-            c += 0.5 * float(np.sum(self.prior_weights() * self.prior_residuals(st) ** 2))
+            c += 0.5 * float(np.sum(self.prior_weights() * self.prior_residuals(st) ** 2)) + self.kin_cost(st)
         return c
 
     def jacobian(self, st: State):
@@ -263,7 +267,7 @@ class Problem(ArmPoseTerms):
         self.state_eval = st
         wts, cost = self._weights(r)
         if self.tcp_samples:
-            cost += 0.5 * float(np.sum(self.prior_weights() * self.prior_residuals(st) ** 2))
+            cost += 0.5 * float(np.sum(self.prior_weights() * self.prior_residuals(st) ** 2)) + self.kin_cost(st)
         if inliers_only:
             wts = (wts >= 0.5).astype(float)
         if extra_weights is not None:
@@ -305,7 +309,9 @@ class Problem(ArmPoseTerms):
         return np.concatenate(mats, axis=2).reshape(2 * len(rows), -1)
 
     def apply(self, st: State, dx: np.ndarray) -> State:
-        new = State(dict(st.cams), dict(st.boards), dict(st.intr), dict(st.tcp))
+        new = State(dict(st.cams), dict(st.boards), dict(st.intr), dict(st.tcp), st.kin)
+        if self.kin_estimate:
+            new.kin = st.kin + dx[self.n_params:]
         for s_, o in self.tcp_off.items():
             new.tcp[s_] = _retract(st.tcp[s_], dx[o:o + 6])
         for n, o in self.cam_off.items():
@@ -337,7 +343,7 @@ class Problem(ArmPoseTerms):
             it += 1
             improved = False
             for _ in range(12):
-                dx = normal.damped(lam).step()
+                dx = self._step(normal, lam)
                 trial = self.apply(st, dx)
                 c_new = self.cost(trial)
                 if np.isfinite(c_new) and c_new < cost:

@@ -40,6 +40,9 @@ class BundleResult:
     noise: dict = field(default_factory=dict)
     # per camera: the empirical 1-sigma {translation_mm, rotation_deg, method, units} (jackknife)
     empirical_sigma: dict = field(default_factory=dict)
+    # the robot's kinematic error (calibrate/bundle/kinematic.py): mode, applied, why, prior, the
+    # 1-sigma share per camera (sigma_share, inside the covariance above) and the correction
+    kinematics: dict = field(default_factory=dict)
 
     def T_cam_board(self, view) -> np.ndarray:
         """The estimated board pose in the view's camera."""
@@ -74,6 +77,8 @@ class BundleResult:
                        "views_flagged": int(np.sum(sel & self.view_flagged))}
             if name in self.empirical_sigma:
                 c.extra["sigma_empirical"] = dict(self.empirical_sigma[name])
+            if name in self.kinematics.get("sigma_share", {}):
+                c.extra["sigma_robot_kinematics"] = dict(self.kinematics["sigma_share"][name])
             cams[name] = c
         views = []
         for i, (v, rms, flag) in enumerate(zip(dataset.views, self.view_rms, self.view_flagged)):
@@ -96,6 +101,7 @@ class BundleResult:
             "view_residuals": views,
             "board_poses": boards,
             "convergence": self.convergence,
+            "robot_kinematics": dict(self.kinematics),
         }
         if self.board_scale is not None:
             extra["board_scale_by_arm_motion"] = dict(self.board_scale)

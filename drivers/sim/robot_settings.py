@@ -119,6 +119,9 @@ class SimRobotSettings:
     tcp_offset: tuple[float, ...] | None = setting(None, length=6)
     joint_limits: tuple[tuple[float, float], ...] | None = setting(None, length=6)
     sim: SimMotionSettings = field(default_factory=SimMotionSettings)
+    # the arm's stated kinematic accuracy {link_mm, twist_deg, joint_zero_deg}: read by the solve
+    # (calibrate/bundle/kinematic.py), not by the driver
+    kinematic_accuracy: dict | None = setting(None)
 
     @property
     def time_scale(self) -> float:
