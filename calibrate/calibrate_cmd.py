@@ -213,7 +213,10 @@ def _calibrate_pose_table(path: Path, method: str, options, guess, guess_path: s
         sol.warnings.append(f"{sol.method} does not use an initial guess; {guess_path} was ignored "
                             "(only --method paper and auto start from it).")
     result = to_result(sol, wrist_name="wrist", fixed_name="fixed")
-    result.extra = {"input": str(path), **result.extra}
+    result.extra = {"input": str(path), **result.extra,
+                    "robot_kinematics": {"mode": "off", "applied": False,
+                                         "why": "a pose table has no joint angles: the robot's kinematic error is "
+                                                "not modelled (nor in the 1-sigma)"}}
     return result, data
 
 

@@ -172,3 +172,21 @@ def test_an_understated_accuracy_is_flagged():
     assert k["prior_mahalanobis2"] > 3 * k["data_determined"] > 3
     assert any("larger than the robot's stated kinematic accuracy" in w for w in res.warnings)
     assert "larger than" not in " ".join(bundle_adjust(ds, kinematics="estimate", empirical_sigma=False).warnings)
+
+
+def test_command_line_option():
+    import argparse
+
+    from hybrid_handeye.calibrate import calibrate_cmd
+    from hybrid_handeye.calibrate.bundle import BundleOptions
+    from hybrid_handeye.calibrate.solve_options import SolveOptions
+
+    p = argparse.ArgumentParser(exit_on_error=False)
+    calibrate_cmd.add_arguments(p)
+    args = ["x.mcap", "--out", "o"]
+    assert SolveOptions.from_args(p.parse_args(args + ["--kinematics", "consider"])).bundle.kinematics == "consider"
+    assert SolveOptions.from_args(p.parse_args(args)).bundle.kinematics == "auto"
+    with pytest.raises(argparse.ArgumentError, match="sometimes"):
+        p.parse_args(args + ["--kinematics", "sometimes"])
+    with pytest.raises(CalibrationInputError, match="kinematics 'x' is not one of auto, estimate"):
+        BundleOptions(kinematics="x").validate()

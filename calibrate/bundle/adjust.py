@@ -234,7 +234,7 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
                             robot_rotation_deg_tool_xyz=[float(np.degrees(v)) for v in sr])
     cams_cov = {n: cov[("cam", n)] for n in state.cams}
     emp = empirical_sigma(dataset, prob, active, P_all, keep) if opts.empirical_sigma else {}
-    kin_info, seen = {"mode": "off", "applied": False, "why": kin_why}, {}
+    kin_info, seen = {"mode": "off", "applied": False, "why": kin_why or "no view depends on the arm's pose"}, {}
     if prob.kin is not None:  # the kinematic parameters' share (consider covariance or posterior)
         if kin_pending:
             kin_why = "auto: the solve did not settle before the correction could be decided; not estimated"
