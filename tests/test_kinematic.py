@@ -190,3 +190,14 @@ def test_command_line_option():
         p.parse_args(args + ["--kinematics", "sometimes"])
     with pytest.raises(CalibrationInputError, match="kinematics 'x' is not one of auto, estimate"):
         BundleOptions(kinematics="x").validate()
+
+
+def test_rig_key_passes_the_robot_drivers():
+    from hybrid_handeye.drivers.sim.robot_settings import SimRobotSettings
+    from hybrid_handeye.drivers.ur_settings import URSettings
+
+    acc = {"link_mm": 0.3, "joint_zero_deg": 0.05}
+    assert SimRobotSettings.parse({"driver": "sim", "kinematic_accuracy": acc}).kinematic_accuracy == acc
+    ur = URSettings.parse({"driver": "ur", "host": "192.168.1.10", "kinematic_accuracy": acc})
+    assert ur.kinematic_accuracy == acc
+    assert KinematicAccuracy.parse(acc).sigmas()[0] == pytest.approx(0.3e-3)
