@@ -80,6 +80,9 @@ class URSettings:
     unlock_wait_s: float = setting(6.0, lo=0)
     move_timeout_margin_s: float = setting(5.0, lo=0)
     sim: dict | None = setting(None, help="the emulated arm behind a loopback host (drivers.sim.emulated)")
+    # the arm's stated kinematic accuracy {link_mm, twist_deg, joint_zero_deg}: read by the solve
+    # (calibrate/bundle/kinematic.py), not by the driver
+    kinematic_accuracy: dict | None = setting(None)
 
     @classmethod
     def parse(cls, section) -> URSettings:
