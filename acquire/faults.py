@@ -43,20 +43,43 @@ class FaultGuard:
                           "network and the controller, then --resume the recording.")
 
     def recover(self, exc: Exception, group: int | None) -> None:
-        """Pause after a protective stop or a lost connection until the robot is usable again."""
+        """Pause after a protective stop or a lost connection until the robot is usable again.
+        A fault still there after the pause (an e-stop not yet released, the arm still powered
+        off, a controller that does not answer yet) is reported and waited for again, at most
+        :data:`MAX_FAULT_RECOVERIES` times, instead of ending the session."""
         self.progress(f"robot fault: {exc}; pausing")
         self.event("fault", group, str(exc)[:500], {"type": type(exc).__name__})
+        message, still = f"The robot stopped: {exc}", None
+        for _ in range(MAX_FAULT_RECOVERIES + 1):
+            self._wait(message)
+            try:
+                self._restore()
+                break
+            except DriverError as err:  # a RobotFault, or a controller that does not answer yet
+                still = err
+                self.progress(f"the robot is not ready yet: {still}")
+                message = f"The robot is still not ready: {still}"
+        else:
+            raise SessionError(f"the robot is still not ready after {MAX_FAULT_RECOVERIES + 1} pauses: {still} "
+                               "Clear it on the teach pendant, then --resume the recording.")
+        self.event("resume", group, "robot fault cleared; continuing")
+        self.progress("robot fault cleared; continuing")
+
+    def _wait(self, message: str) -> None:
         if self.simulated:
             self.sleep(self.wait_s)
-        else:
-            # a real robot's stop (a collision, a safety input) is cleared only after a person has
-            # looked at the cell: an operator that cannot confirm falls back to the terminal prompt
-            wait = getattr(self.operator, "wait_for_fault_cleared", None)
-            if wait is None:
-                from hybrid_handeye.acquire.operator import PromptOperator
+            return
+        # a real robot's stop (a collision, a safety input) is cleared only after a person has
+        # looked at the cell: an operator that cannot confirm falls back to the terminal prompt
+        wait = getattr(self.operator, "wait_for_fault_cleared", None)
+        if wait is None:
+            from hybrid_handeye.acquire.operator import PromptOperator
 
-                wait = PromptOperator(self.progress).wait_for_fault_cleared
-            wait(f"The robot stopped: {exc}")
+            wait = PromptOperator(self.progress).wait_for_fault_cleared
+        wait(message)
+
+    def _restore(self) -> None:
+        """Reconnect if the link is gone, then clear what the robot can clear itself."""
         try:
             st = self.robot.state()
         except RobotFault:
@@ -64,8 +87,6 @@ class FaultGuard:
             st = self.robot.state()
         if st.fault:
             self.robot.clear_fault()
-        self.event("resume", group, "robot fault cleared; continuing")
-        self.progress("robot fault cleared; continuing")
 
     def robot_ok(self) -> bool:
         try:

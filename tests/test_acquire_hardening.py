@@ -184,6 +184,48 @@ def test_a_real_robots_protective_stop_is_never_cleared_without_the_operator():
     assert robot.calls[-1] == "clear_fault"
 
 
+class EStopped(FaultedRobot):
+    """An emergency stop: only the pendant releases it, clear_fault() refuses while it is pressed."""
+
+    def __init__(self):
+        super().__init__()
+        self.fault = "emergency_stop"
+
+    def clear_fault(self):
+        self.calls.append("clear_fault")
+        raise RobotFault("emergency stop cannot be cleared remotely")
+
+
+def test_a_fault_still_there_when_the_operator_confirms_is_asked_about_again():
+    from hybrid_handeye.acquire.faults import MAX_FAULT_RECOVERIES
+
+    def guard(robot, operator, events):
+        return FaultGuard(robot, operator, simulated=False, wait_s=1.0, progress=lambda line: None,
+                          event=lambda kind, *a: events.append(kind), sleep=lambda dt: None)
+
+    robot, asked, events = EStopped(), [], []
+
+    class Hasty(PlacingOnly):  # presses Enter before releasing the e-stop, then releases it
+        def wait_for_fault_cleared(self, message):
+            asked.append(message)
+            if len(asked) == 2:
+                robot.fault = None
+
+    guard(robot, Hasty(), events).recover(RobotFault("emergency stop"), 0)
+    assert len(asked) == 2 and asked[1].startswith("The robot is still not ready"), asked
+    assert "cannot be cleared remotely" in asked[1] and events == ["fault", "resume"]
+
+    robot, asked, events = EStopped(), [], []
+
+    class Never(PlacingOnly):
+        def wait_for_fault_cleared(self, message):
+            asked.append(message)
+
+    with pytest.raises(SessionError, match="still not ready.*--resume"):
+        guard(robot, Never(), events).recover(RobotFault("emergency stop"), 0)
+    assert len(asked) == MAX_FAULT_RECOVERIES + 1 and events == ["fault"]
+
+
 def test_a_dry_run_connects_read_only_even_with_move(tmp_path):
     for kw in ({"move": True}, {"move": None}, {"freedrive": True}):
         session = Session(parse_rig(_real_raw()), None, dry_run=True, progress=lambda line: None, **kw)

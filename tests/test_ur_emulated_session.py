@@ -4,6 +4,12 @@ through its mirror (drivers.sim.emulated), the recording solves to the simulated
 
 from __future__ import annotations
 
+import queue
+import re
+import sys
+import threading
+import time
+
 import numpy as np
 import pytest
 import yaml
@@ -16,7 +22,7 @@ from hybrid_handeye.drivers.sim.example import example_rig
 from hybrid_handeye.recordings.reader import open_recording
 from hybrid_handeye.recordings.rig import parse_rig
 
-from tests.fakes.rtde import emulated_controller
+from tests.fakes.rtde import emulated_controller, wait_until
 
 pytest.importorskip("rtde_control")
 
@@ -57,6 +63,84 @@ def _targets(sp) -> list[tuple[bool, np.ndarray, float, float]]:
     return out
 
 
+# The faults the 2x4 --move session meets, each injected through the emulator right after the
+# session sent move number ``after`` (so while the arm is on its way): the emulator command, and what
+# the operator does on the pendant before pressing Enter at the session's prompt. A protective stop
+# the tool unlocks itself through the dashboard once the operator confirms; after a script stopped
+# from the pendant the tool uploads the control script again; a dropped link it reconnects.
+FAULTS = (
+    (2, "fault protective_stop", (), r"protective stop"),
+    (4, "script_stop", (), r"control program stopped"),
+    (6, "fault emergency_stop", ("clear",), r"emergency stop"),
+    (8, "power off", ("power on", "power release"), r"power off|control program stopped"),
+    (10, "drop", (), r"lost the (RTDE|control) connection|stopped sending fresh data"),
+)
+OPERATOR_S = 60.0  # bound on each wait of the injector and of the operator's terminal
+
+
+class Terminal:
+    """The operator at the terminal: a real rig's session asks there to confirm that a fault is
+    cleared (acquire.operator.PromptOperator reads ``sys.stdin``); Enter is pressed once the
+    injector has done the operator's part on the pendant, "q" when nobody answers in time."""
+
+    def __init__(self):
+        self.enter: queue.Queue[str] = queue.Queue()
+
+    def isatty(self) -> bool:
+        return True
+
+    def readline(self) -> str:
+        try:
+            return self.enter.get(timeout=OPERATOR_S)
+        except queue.Empty:
+            return "q\n"
+
+
+PROMPT, RESUMED = "press Enter to continue", "robot fault cleared; continuing"
+
+
+def _said(lines: list[str]) -> tuple[int, int]:
+    """How often the session has asked the operator so far, and how often it went on after a fault."""
+    said = list(lines)
+    return sum(PROMPT in line for line in said), sum(line == RESUMED for line in said)
+
+
+def _inject_faults(sp, lines: list[str], terminal: Terminal, done: threading.Event, log: list) -> None:
+    """The test's hand on the pendant while the session runs (a bounded background thread): each
+    fault of FAULTS at its move, then, once the session asks, the operator's part on the pendant,
+    a moment to look (as a person would), and Enter at every prompt until the session goes on."""
+    def until(pred) -> bool:
+        return wait_until(lambda: done.is_set() or pred(), OPERATOR_S) and not done.is_set()
+
+    for after, command, pendant, _ in FAULTS:
+        if not until(lambda n=after: len(_targets(sp)) >= n):
+            log.append((command, f"the session never sent move {after}"))
+            return
+        asked, resumed = _said(lines)
+        sent, program = len(_targets(sp)), _commands(sp)
+        sp.command(command)
+        t0 = time.monotonic()
+        for _ in range(4):  # the session may ask again while the fault is still there
+            if not until(lambda n=asked: _said(lines)[0] > n):
+                log.append((command, "the session did not ask the operator"))
+                return
+            for line in pendant:
+                sp.command(line)
+            pendant = ()
+            time.sleep(0.2)
+            asked = _said(lines)[0]
+            terminal.enter.put("\n")
+            if not until(lambda a=asked, r=resumed: _said(lines)[0] > a or _said(lines)[1] > r):
+                log.append((command, "the session neither went on nor asked again"))
+                return
+            if _said(lines)[1] > resumed:
+                break
+        else:
+            log.append((command, "the session asked four times and did not go on"))
+            return
+        log.append((command, sent, time.monotonic() - t0, program))
+
+
 @pytest.fixture(scope="module")
 def auto(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("emulated")
@@ -64,12 +148,23 @@ def auto(tmp_path_factory):
     rig_file.write_text(yaml.safe_dump(emulated_rig("127.0.0.1")))
     with emulated_controller(rig=str(rig_file), perfect_robot=False) as sp:
         raw = emulated_rig(sp.host)
-        session, lines = _run(raw, tmp / "auto.mcap", move=True)
-        yield sp, raw, session, lines, tmp / "auto.mcap", _targets(sp), _commands(sp)
+        lines: list[str] = []
+        terminal, done, log = Terminal(), threading.Event(), []
+        injector = threading.Thread(target=_inject_faults, args=(sp, lines, terminal, done, log), daemon=True)
+        session = Session(parse_rig(raw), tmp / "auto.mcap", progress=lines.append, move=True)
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(sys, "stdin", terminal)  # the session asks the operator there
+            injector.start()
+            try:
+                session.run()
+            finally:
+                done.set()
+                injector.join(OPERATOR_S)
+        yield sp, raw, session, lines, tmp / "auto.mcap", _targets(sp), _commands(sp), log
 
 
 def test_move_session_through_ur_rtde_records_every_group(auto):
-    sp, raw, session, lines, out, _, program = auto
+    sp, raw, session, lines, out, _, program, log = auto
     rec = open_recording(out)
     assert rec.complete
     assert {g: len(ix) for g, ix in rec.groups().items()} == {0: 4, 1: 4}
@@ -77,8 +172,37 @@ def test_move_session_through_ur_rtde_records_every_group(auto):
         assert set(s.views) == {"wrist", "fixed"} and all(v.accepted for v in s.views.values())
     assert rec.meta.robot["controller_version"].startswith("5.11")
     assert rec.meta.robot["driver"] == "ur" and rec.meta.robot["control"] is True
-    # the moves went through ur_rtde's control script on the emulator
-    assert "movel" in program and "is_pose_within_safety_limits" in program
+    # the moves went through ur_rtde's control script on the emulator (the latest program is the
+    # one uploaded after the last fault: the earlier ones as they were just before each fault)
+    carried_out = set(program).union(*(entry[-1] for entry in log if len(entry) == 4))
+    assert "movel" in program and {"movel", "is_pose_within_safety_limits"} <= carried_out
+
+
+def test_every_fault_mid_move_pauses_until_the_operator_confirms_and_no_sample_is_lost(auto):
+    _, _, session, lines, out, targets, _, log = auto
+    # every fault was injected, the session asked the operator and went on after the Enter
+    assert [entry[0] for entry in log] == [command for _, command, _, _ in FAULTS], log
+    assert all(len(entry) == 4 for entry in log), log
+    # ... each one mid-move: the interrupted move was sent again once the fault was cleared
+    for command, sent, _, _ in log:
+        assert np.allclose(targets[sent - 1][1], targets[sent][1], atol=1e-9), (command, sent)
+    rec = open_recording(out)
+    assert rec.complete
+    # none lost, none twice: every planned sample of every group, each index once
+    assert {g: len(ix) for g, ix in rec.groups().items()} == {0: 4, 1: 4}
+    indices = [s.index for s in rec.samples(load_images=False)]
+    assert len(set(indices)) == len(indices) == 8
+    # the recording and the operator's output show each fault as a pause and a resume, in order
+    pauses = [e for e in rec.events if e.kind in ("fault", "resume")]
+    assert [e.kind for e in pauses] == ["fault", "resume"] * len(FAULTS), [(e.kind, e.message) for e in pauses]
+    for fault, (_, command, _, why) in zip(pauses[::2], FAULTS):
+        assert re.search(why, fault.message), (command, fault.message)
+    said = [line for line in lines if line.endswith("; pausing") or line == RESUMED]
+    assert [line == RESUMED for line in said] == [False, True] * len(FAULTS), said
+    assert session.summary.events["fault"] == session.summary.events["resume"] == len(FAULTS)
+    # no pose was given up for a fault (a view the judge rejects is replaced, as without faults)
+    skips = [e.message for e in rec.events if e.kind == "skip"]
+    assert not [m for m in skips if "robot faults" in m or any(re.search(why, m) for *_, why in FAULTS)], skips
 
 
 # the TCP error of the arm's default kinematic error (drivers/sim/robot_settings.py): ~0.75 mm RMS
@@ -87,7 +211,7 @@ ARM_ERROR_MM, ARM_ERROR_DEG = 0.75, 0.055
 
 
 def test_move_session_solves_to_the_simulated_truth(auto):
-    _, raw, session, _, out, _, _ = auto
+    _, raw, session, _, out, _, _, _ = auto
     rec = open_recording(out)
     truth = {n: np.asarray(raw["cameras"][n]["true_pose"]) for n in ("wrist", "fixed")}
     assert set(session.summary.truth) == {"wrist", "fixed"}  # the session knows the simulated truth ...
@@ -106,7 +230,7 @@ def test_move_session_solves_to_the_simulated_truth(auto):
 
 
 def test_every_pose_the_emulator_was_sent_is_inside_the_rig_limits(auto):
-    _, raw, session, _, out, targets, _ = auto
+    _, raw, session, _, out, targets, _, _ = auto
     m = raw["motion"]
     T0 = tf.T_from_pose6(open_recording(out).meta.extra["T_base_tcp_start"])
     # (the emulated arm may refuse a path near a singularity: the session then skips that pose)
@@ -190,16 +314,12 @@ def test_the_simulated_hand_moves_the_emulated_arm_only_in_teach_mode():
 
 
 def test_teach_mode_ends_with_the_control_program():
-    import time
-
     from hybrid_handeye.drivers.sim.controller import dashboard
     from hybrid_handeye.drivers.sim.controller.program import ControlProgram
     from hybrid_handeye.drivers.sim.controller.script import ControlScript
     from hybrid_handeye.drivers.sim.controller.server import RTDEServer
     from hybrid_handeye.drivers.sim.controller.sources import robot_state_source
     from hybrid_handeye.drivers.sim.robot import SimRobot
-
-    from tests.fakes.rtde import wait_until
 
     robot = SimRobot({"driver": "sim", "sim": {"realtime": True}})
     robot.connect()
