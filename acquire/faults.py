@@ -1,7 +1,8 @@
 """The session's guard against robot faults: a protective stop or a lost connection pauses the
 session until the fault is cleared (simulated: by itself after ``session.robot_fault_wait_s``;
-real: only once the operator confirms), then the read, move or capture is tried again, at most
-:data:`MAX_FAULT_RECOVERIES` times."""
+real: only once the operator confirms; a fault still there is reported and waited for again), then
+the read, move, reachability query or capture is tried again, at most :data:`MAX_FAULT_RECOVERIES`
+times."""
 
 from __future__ import annotations
 
@@ -41,6 +42,12 @@ class FaultGuard:
     def state(self):
         return self.retry(self.robot.state, None, "the robot connection could not be re-established; check the "
                           "network and the controller, then --resume the recording.")
+
+    def reachable(self, fn: Callable, T: np.ndarray) -> bool | None:
+        """``fn(T)``, the robot's own reachability check, pausing on a fault as a move does: a stop
+        or a dropped link while the session plans is recovered from instead of ending the session."""
+        return self.retry(lambda: fn(T), None, "the robot kept faulting while the session planned its moves; "
+                          "check the cell and --resume.")
 
     def recover(self, exc: Exception, group: int | None) -> None:
         """Pause after a protective stop or a lost connection until the robot is usable again.

@@ -330,7 +330,7 @@ class Session:
     def _admissible(self, T: np.ndarray) -> str | None:
         why = self.limiter.violation(T)
         if why is None and self.reachable is not None:
-            ok = self.reachable(T)  # None: the robot cannot tell (e.g. a read-only connection)
+            ok = self.faults.reachable(self.reachable, T)  # None: the robot cannot tell (e.g. read-only)
             if ok is not None and not ok:
                 why = "not reachable (joint limits / inverse kinematics / the controller's safety limits)"
         return why

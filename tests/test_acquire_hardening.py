@@ -242,7 +242,14 @@ def test_the_controllers_reachability_check_is_honoured_and_unknown_is_not_a_ref
     session.limiter = MotionLimiter(FaultedRobot(), MotionLimits.from_section({}, False), start, True)
     near = start.copy()
     near[2, 3] += 0.02
-    asked = []
+    asked, confirmed, events = [], [], []
+
+    class Confirming(PlacingOnly):
+        def wait_for_fault_cleared(self, message):
+            confirmed.append(message)
+
+    session.faults = FaultGuard(FaultedRobot(), Confirming(), simulated=False, wait_s=1.0, progress=lambda line: None,
+                                event=lambda kind, *a: events.append(kind), sleep=lambda dt: None)
     for answer, refused in ((True, False), (False, True), (None, False)):
         session.reachable = lambda T, a=answer: asked.append(T) or a
         assert (session._admissible(near) is not None) == refused, answer
@@ -250,6 +257,16 @@ def test_the_controllers_reachability_check_is_honoured_and_unknown_is_not_a_ref
     far[0, 3] += 1.0
     assert "max_distance_from_start_m" in session._admissible(far)
     assert len(asked) == 3  # the envelope is checked first: the controller is not asked about 'far'
+
+    def dropped_once(T):  # the link drops while the session plans: a pause, then the question again
+        asked.append(T)
+        if len(asked) == 4:
+            raise RobotFault("lost the RTDE connection")
+        return False
+
+    session.reachable = dropped_once
+    assert session._admissible(near) is not None and len(asked) == 5
+    assert events == ["fault", "resume"] and len(confirmed) == 1
 
 
 # --------------------------------------------------------------------------- the one motion gate
