@@ -184,6 +184,48 @@ def test_a_real_robots_protective_stop_is_never_cleared_without_the_operator():
     assert robot.calls[-1] == "clear_fault"
 
 
+class EStopped(FaultedRobot):
+    """An emergency stop: only the pendant releases it, clear_fault() refuses while it is pressed."""
+
+    def __init__(self):
+        super().__init__()
+        self.fault = "emergency_stop"
+
+    def clear_fault(self):
+        self.calls.append("clear_fault")
+        raise RobotFault("emergency stop cannot be cleared remotely")
+
+
+def test_a_fault_still_there_when_the_operator_confirms_is_asked_about_again():
+    from hybrid_handeye.acquire.faults import MAX_FAULT_RECOVERIES
+
+    def guard(robot, operator, events):
+        return FaultGuard(robot, operator, simulated=False, wait_s=1.0, progress=lambda line: None,
+                          event=lambda kind, *a: events.append(kind), sleep=lambda dt: None)
+
+    robot, asked, events = EStopped(), [], []
+
+    class Hasty(PlacingOnly):  # presses Enter before releasing the e-stop, then releases it
+        def wait_for_fault_cleared(self, message):
+            asked.append(message)
+            if len(asked) == 2:
+                robot.fault = None
+
+    guard(robot, Hasty(), events).recover(RobotFault("emergency stop"), 0)
+    assert len(asked) == 2 and asked[1].startswith("The robot is still not ready"), asked
+    assert "cannot be cleared remotely" in asked[1] and events == ["fault", "resume"]
+
+    robot, asked, events = EStopped(), [], []
+
+    class Never(PlacingOnly):
+        def wait_for_fault_cleared(self, message):
+            asked.append(message)
+
+    with pytest.raises(SessionError, match="still not ready.*--resume"):
+        guard(robot, Never(), events).recover(RobotFault("emergency stop"), 0)
+    assert len(asked) == MAX_FAULT_RECOVERIES + 1 and events == ["fault"]
+
+
 def test_a_dry_run_connects_read_only_even_with_move(tmp_path):
     for kw in ({"move": True}, {"move": None}, {"freedrive": True}):
         session = Session(parse_rig(_real_raw()), None, dry_run=True, progress=lambda line: None, **kw)
@@ -200,7 +242,14 @@ def test_the_controllers_reachability_check_is_honoured_and_unknown_is_not_a_ref
     session.limiter = MotionLimiter(FaultedRobot(), MotionLimits.from_section({}, False), start, True)
     near = start.copy()
     near[2, 3] += 0.02
-    asked = []
+    asked, confirmed, events = [], [], []
+
+    class Confirming(PlacingOnly):
+        def wait_for_fault_cleared(self, message):
+            confirmed.append(message)
+
+    session.faults = FaultGuard(FaultedRobot(), Confirming(), simulated=False, wait_s=1.0, progress=lambda line: None,
+                                event=lambda kind, *a: events.append(kind), sleep=lambda dt: None)
     for answer, refused in ((True, False), (False, True), (None, False)):
         session.reachable = lambda T, a=answer: asked.append(T) or a
         assert (session._admissible(near) is not None) == refused, answer
@@ -208,6 +257,16 @@ def test_the_controllers_reachability_check_is_honoured_and_unknown_is_not_a_ref
     far[0, 3] += 1.0
     assert "max_distance_from_start_m" in session._admissible(far)
     assert len(asked) == 3  # the envelope is checked first: the controller is not asked about 'far'
+
+    def dropped_once(T):  # the link drops while the session plans: a pause, then the question again
+        asked.append(T)
+        if len(asked) == 4:
+            raise RobotFault("lost the RTDE connection")
+        return False
+
+    session.reachable = dropped_once
+    assert session._admissible(near) is not None and len(asked) == 5
+    assert events == ["fault", "resume"] and len(confirmed) == 1
 
 
 # --------------------------------------------------------------------------- the one motion gate
