@@ -31,7 +31,8 @@ def emulated_rig(host: str, **sections) -> dict:
     """The example cell at 640x480 on an emulated UR at ``host``: a UR5-typical arm error,
     2 board poses x 4 moves."""
     raw = example_rig(640, 480)
-    raw["robot"] = {"driver": "ur", "host": host, "sim": {"seed": 3}}
+    # stale data only after 3 s: a loaded test machine can hold a package back for a second
+    raw["robot"] = {"driver": "ur", "host": host, "stale_timeout_s": 3.0, "sim": {"seed": 3}}
     raw["plan"] = {"groups": 2, "moves_per_group": 4, "min_angle_deg": 15, "max_angle_deg": 30}
     raw["motion"] = {"speed_m_s": 0.5, "acceleration_m_s2": 1.5, "max_speed_m_s": 0.5,
                      "max_acceleration_m_s2": 2.0, "max_distance_from_start_m": 0.5,
@@ -112,21 +113,24 @@ def _inject_faults(sp, lines: list[str], terminal: Terminal, done: threading.Eve
     def until(pred) -> bool:
         return wait_until(lambda: done.is_set() or pred(), OPERATOR_S) and not done.is_set()
 
-    for after, command, pendant, _ in FAULTS:
+    for after, command, _, _ in FAULTS:  # armed in the controller: it sees the move start at once
+        sp.command(f"after {after} {command}")
+    asked = 0  # prompts seen up to the last Enter: any later one belongs to the next fault
+    for resumed, (after, command, pendant, _) in enumerate(FAULTS):  # each fault resumes once
+        sent = after
         if not until(lambda n=after: len(_targets(sp)) >= n):
             log.append((command, f"the session never sent move {after}"))
             return
-        asked, resumed = _said(lines)
-        sent, program = len(_targets(sp)), _commands(sp)
-        sp.command(command)
         t0 = time.monotonic()
         for _ in range(4):  # the session may ask again while the fault is still there
             if not until(lambda n=asked: _said(lines)[0] > n):
                 log.append((command, "the session did not ask the operator"))
                 return
-            for line in pendant:
+            if pendant is not None:
+                program = _commands(sp)  # the program the fault interrupted, before any re-upload
+            for line in pendant or ():
                 sp.command(line)
-            pendant = ()
+            pendant = None
             time.sleep(0.2)
             asked = _said(lines)[0]
             terminal.enter.put("\n")
@@ -157,6 +161,11 @@ def auto(tmp_path_factory):
             injector.start()
             try:
                 session.run()
+            except Exception:  # what the arm was sent, what the session said, the injector's log
+                for accepted, T, *_ in _targets(sp):
+                    print("target", "accepted" if accepted else "refused", np.round(tf.pose6_from_T(T)[:3], 4))
+                print("\n".join(lines), log, sep="\n")
+                raise
             finally:
                 done.set()
                 injector.join(OPERATOR_S)

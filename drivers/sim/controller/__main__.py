@@ -7,6 +7,7 @@ import argparse
 import math
 import select
 import sys
+import threading
 import time
 
 from hybrid_handeye import transforms as tf
@@ -74,6 +75,11 @@ def _control(server: RTDEServer, line: str) -> str:
         sent = list(getattr(robot, "commanded_targets", []))
         return "ok " + ";".join(" ".join([str(int(c.accepted))] + [f"{v:.9g}" for v in tf.pose6_from_T(c.T_base_tcp)]
                                          + [f"{c.speed:.9g}", f"{c.acceleration:.9g}"]) for c in sent)
+    elif cmd == "after":  # after N COMMAND...: COMMAND once the arm is on its way to its N-th target
+        robot = getattr(server.state_source, "robot", None)
+        if robot is None or len(args) < 2 or not args[0].isdigit() or args[1] in ("after", "quit"):
+            return "error: after N COMMAND... needs a robot source (--sim / --rig), a count and a command"
+        threading.Thread(target=_after, args=(server, robot, int(args[0]), " ".join(args[1:])), daemon=True).start()
     elif cmd == "stats":
         return (f"ok sent={server.packages_sent} frequency={server.requested_frequency} "
                 f"outputs={len(server.requested_outputs)}")
@@ -82,6 +88,27 @@ def _control(server: RTDEServer, line: str) -> str:
     else:
         return f"error: unknown command {cmd!r}"
     return "ok"
+
+
+AFTER_WAIT_S = 300.0  # an armed 'after' gives up when the arm has not been sent that many targets by then
+
+
+def _after(server: RTDEServer, robot, n: int, line: str) -> None:
+    """Carry out ``line`` once ``robot`` has been sent its ``n``-th target and is moving towards it
+    (at most 0.5 s after the target arrived; polled every 2 ms here, in the controller, so that a
+    fault test hits the move it means even on a loaded machine). Bounded by AFTER_WAIT_S."""
+    deadline = time.monotonic() + AFTER_WAIT_S
+    while len(robot.commanded_targets) < n:
+        if time.monotonic() > deadline:
+            return
+        time.sleep(0.002)
+    moving_by = time.monotonic() + 0.5
+    while not robot.is_moving() and time.monotonic() < moving_by:
+        time.sleep(0.002)
+    try:
+        _control(server, line)
+    except (ValueError, IndexError, DriverError):
+        pass
 
 
 # a simulated UR5 without kinematic error or reading noise: it reports exactly the pose it was sent to
@@ -185,7 +212,8 @@ def main(argv: list[str] | None = None) -> int:
           f"loopback UR controller on {args.host}:{args.port} (dashboard {server.dashboard_port}); "
           "commands: pause, resume, drop, fault [protective_stop|emergency_stop|recovery], clear, "
           "power off|on|release, script_stop, program, "
-          "pose x y z rx ry rz, q q1..q6, move x y z rx ry rz [v a] (--sim), targets, stats, quit", flush=True)
+          "pose x y z rx ry rz, q q1..q6, move x y z rx ry rz [v a] (--sim), targets, after N COMMAND, stats, "
+          "quit", flush=True)
     deadline = time.monotonic() + args.duration if args.duration > 0 else None
     try:
         while deadline is None or time.monotonic() < deadline:
