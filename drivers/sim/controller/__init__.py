@@ -25,9 +25,9 @@ and :meth:`RTDEServer.stop`. Servers run in background threads with bounded loop
 client cannot talk to a server running in the same Python process; run the server in its
 own process: ``python -m hybrid_handeye.drivers.sim.controller`` (see ``--help``), which reads commands from
 stdin (``pause``, ``resume``, ``drop``, ``fault protective_stop``, ``fault emergency_stop``,
-``clear``, ``pose x y z rx ry rz``, ``q q1 .. q6``, ``move x y z rx ry rz [v a]``, ``targets``,
-``after N COMMAND`` (COMMAND once the arm is on its way to its N-th target)
-(every move the arm was sent), ``stats``, ``quit``) and prints ``ready`` once it listens.
+``clear``, ``pose x y z rx ry rz``, ``q q1 .. q6``, ``move x y z rx ry rz [v a]``, ``targets``
+(every move the arm was sent), ``after N COMMAND`` (COMMAND once the arm is on its way to its
+N-th target), ``stats``, ``quit``) and prints ``ready`` once it listens.
 ``--sim`` streams the simulated UR5 (real time; ``move`` drives it), ``--rig RIG`` the emulated
 arm of a rig with simulated cameras (:mod:`drivers.sim.emulated`), ``--source MODULE:CALLABLE``
 any state source or Robot (:func:`robot_state_source` adapts a Robot). :class:`ServerProcess` wraps that for tests.
