@@ -9,6 +9,7 @@ import os
 import select
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 from hybrid_handeye.drivers.sim.controller.protocol import DASHBOARD_PORT, RTDE_PORT
@@ -55,11 +56,13 @@ class ServerProcess:
         env = dict(os.environ)
         root = str(Path(__file__).resolve().parents[3])  # the checkout: --source may name tests.*
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        # the child's stderr goes to a file, not a pipe: a pipe nobody reads would stall a chatty child
+        self._stderr = tempfile.TemporaryFile(mode="w+")
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True, bufsize=1, env=env)
+                                     stderr=self._stderr, text=True, bufsize=1, env=env)
         line = self._readline(self.startup_timeout_s + self.bind_retry_s)
         if line != "ready":
-            err = self.proc.stderr.read() if self.proc.poll() is not None else ""
+            err = self.stderr_text() if self.proc.poll() is not None else ""
             self.stop()
             raise RuntimeError(f"loopback RTDE server did not start: {line!r} {err.strip()}")
         return self
@@ -88,7 +91,7 @@ class ServerProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(timeout_s)
-        for f in (self.proc.stdin, self.proc.stdout, self.proc.stderr):
+        for f in (self.proc.stdin, self.proc.stdout, self._stderr):
             try:
                 f.close()
             except (OSError, ValueError):
@@ -100,6 +103,12 @@ class ServerProcess:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+    def stderr_text(self) -> str:
+        """What the child has written to stderr so far."""
+        self._stderr.flush()
+        self._stderr.seek(0)
+        return self._stderr.read()
 
     def _readline(self, timeout_s: float) -> str:
         readable, _, _ = select.select([self.proc.stdout], [], [], timeout_s)
