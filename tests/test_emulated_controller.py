@@ -392,8 +392,8 @@ def test_driver_disconnect_stops_the_control_script(ur_cell):
 @pytest.mark.parametrize("fault, clear, cleared_by", [
     ("script_stop", None, "the guard"),                 # as from the pendant: uploaded again
     ("fault protective_stop", None, "the guard"),       # unlocked through the dashboard
-    ("fault emergency_stop", "clear", "the operator"),  # released on the pendant
-    ("power off", "power release", "the operator"),     # powered on and brakes released
+    ("fault emergency_stop", ("clear", "power on", "power release"), "the operator"),  # released, re-enabled
+    ("power off", ("power release",), "the operator"),  # powered on and brakes released
 ])
 def test_a_fault_mid_move_pauses_and_the_move_is_made_after_it(ur_cell, fault, clear, cleared_by):
     from hybrid_handeye.acquire.faults import FaultGuard
@@ -408,7 +408,7 @@ def test_a_fault_mid_move_pauses_and_the_move_is_made_after_it(ur_cell, fault, c
 
     T = _nudge(robot, dx=-0.04)
     # the fault once the arm moves, then (if it needs a person) the pendant while the session waits
-    pendant = _once_moving(robot, sp, fault, *([clear] if clear else []))
+    pendant = _once_moving(robot, sp, fault, *(clear or ()))
     try:
         made = guard.move(Limiter, T, 0)  # not skipped: the pose is reached after the pause
     finally:

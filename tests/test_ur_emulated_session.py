@@ -72,7 +72,7 @@ def _targets(sp) -> list[tuple[bool, np.ndarray, float, float]]:
 FAULTS = (
     (2, "fault protective_stop", (), r"protective stop"),
     (4, "script_stop", (), r"control program stopped"),
-    (6, "fault emergency_stop", ("clear",), r"emergency stop"),
+    (6, "fault emergency_stop", ("clear", "power on", "power release"), r"emergency stop"),
     (8, "power off", ("power on", "power release"), r"power off|control program stopped"),
     (10, "drop", (), r"lost the (RTDE|control) connection|stopped sending fresh data"),
 )

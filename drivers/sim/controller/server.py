@@ -158,8 +158,11 @@ class RTDEServer:
                 robot.clear_fault()
             else:
                 robot.inject_fault(fault)  # the arm halts where it is
+        released_estop = fault is None and self.fault == "emergency_stop"
         self.fault = fault
         self.fault_since = time.monotonic()
+        if released_estop:  # an emergency stop cuts the arm's power: once released it is powered off
+            self.set_robot_mode(ROBOT_MODE_POWER_OFF)
 
     @property
     def robot(self):
