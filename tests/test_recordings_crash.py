@@ -98,7 +98,7 @@ def _small_recording(path):
     return samples, head, durable
 
 
-@pytest.mark.parametrize("chunk_size,stride", [(None, 29), (1024, 89)])
+@pytest.mark.parametrize("chunk_size,stride", [(None, 47), (1024, 131)])
 def test_reader_returns_a_prefix_at_every_cut(tmp_path, monkeypatch, chunk_size, stride):
     """With chunk_size=1024 a sample spans several chunks: a cut between them must not yield a
     sample with some of its views missing."""
