@@ -84,6 +84,9 @@ class ReportData:
     warnings: list[str] = field(default_factory=list)
     board_text: str = ""
     primary_detector: str = ""  # the configured detector; a view found by another one needed a fallback
+    # the noise levels the solve estimated (calibration.yaml's ``noise``: pixel_px, robot_translation_mm,
+    # robot_rotation_deg and their per-tool-axis lists); {} for a solve that estimated none
+    noise: dict = field(default_factory=dict)
 
 
 
@@ -202,6 +205,7 @@ def report_data_from_dataset(result: CalibrationResult, dataset, truth=None) -> 
         not_seen=dict(getattr(dataset, "not_seen", {}) or {}),
         warnings=list(getattr(dataset, "warnings", []) or []) + warnings, board_text=_board_text(spec),
         primary_detector=str(getattr(dataset, "primary_detector", "") or ""),
+        noise=dict(result.extra.get("noise") or {}),
     )
 
 
@@ -278,6 +282,34 @@ def camera_rows(data: ReportData) -> list[dict]:
             row["err_t_mm"] = err_t * 1e3
         rows.append(row)
     return rows
+
+
+def uncertainty_rows(data: ReportData) -> list[dict]:
+    """Per camera with an empirical 1-sigma (calibration.yaml's ``sigma_empirical``): the model's
+    and the jackknife's 1-sigma side by side, their ratios (empirical / model) and whether they
+    disagree by more than the solve's warning threshold."""
+    from hybrid_handeye.calibrate.bundle.empirical import DISAGREE
+
+    rows = []
+    for name, cam in data.result.cameras.items():
+        emp = (cam.extra or {}).get("sigma_empirical")
+        if not emp:
+            continue
+        row = {"camera": name, "model_t_mm": cam.sigma_translation_mm, "model_rot_deg": cam.sigma_rotation_deg,
+               "emp_t_mm": float(emp["translation_mm"]), "emp_rot_deg": float(emp["rotation_deg"]),
+               "units": int(emp["units"]), "by": str(emp["by"])}
+        row["ratio_t"] = row["emp_t_mm"] / row["model_t_mm"] if row["model_t_mm"] else None
+        row["ratio_rot"] = row["emp_rot_deg"] / row["model_rot_deg"] if row["model_rot_deg"] else None
+        ratios = [r for r in (row["ratio_t"], row["ratio_rot"]) if r is not None]
+        row["disagree"] = bool(ratios) and (max(ratios) > DISAGREE or min(ratios) < 1 / DISAGREE)
+        rows.append(row)
+    return rows
+
+
+def disagreement_remarks(data: ReportData) -> list[str]:
+    """The solve's warnings on the model and the empirical 1-sigma disagreeing (as calibration.yaml
+    has them)."""
+    return [w for w in data.result.warnings if "the model's 1-sigma" in w and "the empirical one" in w]
 
 
 def _rpy(R):

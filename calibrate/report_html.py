@@ -16,10 +16,12 @@ from hybrid_handeye.calibrate.report_data import (
     ReportData,
     camera_rows,
     derived_warnings,
+    disagreement_remarks,
     fallback_views,
     group_remarks,
     group_rows,
     truth_remarks,
+    uncertainty_rows,
     worst_views,
 )
 from hybrid_handeye.recordings.model import group_number
@@ -134,6 +136,52 @@ def _truth_cells(r: dict) -> list[str]:
             f"{_ratio(r['err_rot_deg'], r['sigma_rot_deg'])}, {_ratio(r['err_t_mm'], r['sigma_t_mm'])}"]
 
 
+UNCERTAINTY_HEADER = ["camera", "model 1-sigma trans (mm)", "empirical 1-sigma trans (mm)", "empirical / model trans",
+                      "model 1-sigma rot (deg)", "empirical 1-sigma rot (deg)", "empirical / model rot",
+                      "jackknife over", "agree within 2x"]
+UNCERTAINTY_TEXT = ("Beside the model's 1-sigma (from the noise levels below and the geometry of the views), an "
+                    "empirical one: a delete-one jackknife of the solve over the units named (groups of board "
+                    "poses, or blocks of samples). About equal: the noise model explains the scatter of the "
+                    "answer. Empirical well above the model: an error the model leaves out (pose-dependent robot "
+                    "kinematics, intrinsics, a board that moved); trust the empirical value. Well below: the "
+                    "model over-states a noise level, or too few units to tell.")
+
+
+def _uncertainty_cells(r: dict) -> list[str]:
+    return [r["camera"], _fmt(r["model_t_mm"], ".3f"), f"{r['emp_t_mm']:.3f}", _fmt(r["ratio_t"], ".2f"),
+            _fmt(r["model_rot_deg"], ".4f"), f"{r['emp_rot_deg']:.4f}", _fmt(r["ratio_rot"], ".2f"),
+            f"{r['units']} {r['by']}", "no: see below" if r["disagree"] else "yes"]
+
+
+NOISE_HEADER = ["noise level", "estimate", "per tool axis x, y, z"]
+
+
+def _noise_section(data: ReportData) -> Section | None:
+    """The noise levels the solve rests on, as calibration.yaml's ``noise`` has them."""
+    nz = data.noise
+    if not nz or "pixel_px" not in nz:
+        return None
+    rows = [["corner (pixel)", f"{nz['pixel_px']:.3f} px", "-"]]
+    if "robot_translation_mm" in nz:
+        rows.append(["robot translation (per sample)", f"{nz['robot_translation_mm']:.4f} mm",
+                     _vec(nz.get("robot_translation_mm_tool_xyz", []), ".4f")])
+        rows.append(["robot rotation (per sample)", f"{nz['robot_rotation_deg']:.5f} deg",
+                     _vec(nz.get("robot_rotation_deg_tool_xyz", []), ".5f")])
+        text = ("Estimated from the data (variance components): the scatter of the detected corners about the "
+                "solution, and the error of the arm's reported pose T_base_tcp per sample (RMS over the tool "
+                "axes), each treated as a measurement with its own noise. They set how much the images and the "
+                "arm's poses each count, and the model's 1-sigma rests on them. A robot level near zero: the "
+                "arm's poses agree with the images to within the pixel noise (the solve is the plain bundle "
+                "adjustment). Tenths of a millimetre or hundredths of a degree and more: the arm's poses carry "
+                "error the images see (its kinematics, reading noise), and the answer and its 1-sigma account "
+                "for it.")
+    else:
+        text = ("Estimated from the data: the scatter of the detected corners about the solution. The arm's "
+                "reported poses were taken as exact (robot error not modelled), so the 1-sigma leaves the "
+                "robot's share out.")
+    return Section("noise", "Noise levels", text=text, table=(NOISE_HEADER, rows))
+
+
 INTRINSICS_HEADER = ["camera", "source", "size (px)", "fx", "fy", "cx", "cy", "dist"]
 
 
@@ -219,6 +267,14 @@ def sections(data: ReportData, figures, export_files) -> list[Section]:
     outliers, the figure sections (groups with its table), the files written."""
     rows = camera_rows(data)
     out = [Section("cameras", "Cameras", table=_camera_table(data, rows))]
+    unc = uncertainty_rows(data)
+    if unc:
+        out.append(Section("uncertainty", "Uncertainty: the model's and the empirical 1-sigma", text=UNCERTAINTY_TEXT,
+                           table=(UNCERTAINTY_HEADER, [_uncertainty_cells(r) for r in unc]),
+                           items=tuple(disagreement_remarks(data)), warn=True))
+    noise = _noise_section(data)
+    if noise is not None:
+        out.append(noise)
     if data.intrinsics:
         out.append(Section("intrinsics", "Intrinsics", table=(INTRINSICS_HEADER, _intrinsics_rows(data))))
     if data.truth:

@@ -1,0 +1,100 @@
+"""The report shows the empirical 1-sigma beside the model's and the estimated noise levels, with
+the values calibration.yaml holds."""
+
+from __future__ import annotations
+
+import html
+import re
+
+import numpy as np
+import pytest
+import yaml
+from hybrid_handeye.calibrate import report, report_html
+from hybrid_handeye.calibrate.bundle.empirical import disagreement_warnings
+from hybrid_handeye.calibrate.pipeline import solve_image_level
+from hybrid_handeye.calibrate.result import CalibrationResult, CameraResult, write_calibration_yaml
+from hybrid_handeye.calibrate.synthetic import simulate
+
+
+def _section(page: str, key: str) -> str:
+    m = re.search(rf"<h2 id='{key}'>(.*?)(?=<h2 |</body>)", page, re.S)
+    assert m, f"no section {key}"
+    return m.group(1)
+
+
+def _rows(section: str) -> list[list[str]]:
+    body = re.search(r"<tbody>(.*?)</tbody>", section, re.S).group(1)
+    return [[html.unescape(c) for c in re.findall(r"<td>(.*?)</td>", r)] for r in re.findall(r"<tr>(.*?)</tr>", body)]
+
+
+@pytest.fixture(scope="module")
+def solved(tmp_path_factory):
+    """A solve with the robot's error modelled and the jackknife on (5 groups: units are groups),
+    its calibration.yaml and report."""
+    out = tmp_path_factory.mktemp("solve")
+    ds, _ = simulate(n_groups=5, per_group=4, noise_px=0.3, rng=3, robot_error_mm=0.5)
+    res = solve_image_level(ds)
+    write_calibration_yaml(res, out)
+    report.write_report(res, ds, out, exports=False)
+    return yaml.safe_load((out / "calibration.yaml").read_text()), (out / "report.html").read_text(), \
+        (out / "report.md").read_text()
+
+
+def test_report_shows_the_empirical_sigma_beside_the_model_one(solved):
+    y, page, md = solved
+    rows = {r[0]: r for r in _rows(_section(page, "uncertainty"))}
+    assert set(rows) == {"wrist", "fixed"}
+    for name, row in rows.items():
+        c = y["cameras"][name]
+        emp, model = c["sigma_empirical"], c["sigma"]
+        assert emp["by"] == "groups" and emp["units"] == 5
+        assert row[1] == f"{model['translation_mm']:.3f}" and row[2] == f"{emp['translation_mm']:.3f}"
+        assert row[4] == f"{model['rotation_deg']:.4f}" and row[5] == f"{emp['rotation_deg']:.4f}"
+        rt, rr = emp["translation_mm"] / model["translation_mm"], emp["rotation_deg"] / model["rotation_deg"]
+        assert row[3] == f"{rt:.2f}" and row[6] == f"{rr:.2f}"
+        assert row[7] == "5 groups"
+        assert row[8] == ("yes" if 0.5 <= min(rt, rr) and max(rt, rr) <= 2 else "no: see below")
+    assert "Uncertainty: the model's and the empirical 1-sigma" in md
+
+
+def test_report_shows_the_estimated_noise_levels(solved):
+    y, page, md = solved
+    nz = y["noise"]
+    sec = html.unescape(_section(page, "noise"))
+    rows = _rows(sec)
+    assert rows[0][1] == f"{nz['pixel_px']:.3f} px"
+    assert abs(nz["pixel_px"] - 0.3) < 0.03  # the corners' simulated noise
+    assert rows[1][1] == f"{nz['robot_translation_mm']:.4f} mm"
+    assert rows[1][2] == report_html._vec(nz["robot_translation_mm_tool_xyz"], ".4f")
+    assert rows[2][1] == f"{nz['robot_rotation_deg']:.5f} deg"
+    assert nz["robot_translation_mm"] > 0.01  # the arm's 0.5 mm error is seen, not 0
+    assert "variance components" in sec and "arm's reported pose" in sec
+    assert "## Noise levels" in md
+
+
+def _result(emp_factor: float) -> CalibrationResult:
+    cov = np.diag([1e-8] * 3 + [1e-7] * 3)
+    c = CameraResult("wrist", "wrist", np.eye(4))
+    c.set_sigma_from_covariance(cov)
+    c.extra = {"sigma_empirical": {"translation_mm": emp_factor * c.sigma_translation_mm,
+                                   "rotation_deg": c.sigma_rotation_deg, "units": 6, "by": "samples"}}
+    warns = disagreement_warnings({"wrist": c.extra["sigma_empirical"]}, {"wrist": cov})
+    return CalibrationResult(cameras={"wrist": c}, method="image", samples_used=12, warnings=warns,
+                             extra={"noise": {"pixel_px": 0.25}})
+
+
+@pytest.mark.parametrize("factor, agree", [(1.5, True), (3.0, False), (0.4, False)])
+def test_a_disagreement_is_shown_with_its_warning(tmp_path, factor, agree):
+    from hybrid_handeye.calibrate.report_data import ReportData
+
+    res = _result(factor)
+    sections = {s.key: s for s in report_html.sections(ReportData(result=res, noise=dict(res.extra["noise"])), [], [])}
+    unc = sections["uncertainty"]
+    row = unc.table[1][0]
+    assert row[3] == f"{factor:.2f}" and row[7] == "6 samples"
+    assert row[8] == ("yes" if agree else "no: see below")
+    assert bool(unc.items) == (not agree) and all("disagree by more than 2x" in w for w in unc.items)
+    if not agree:
+        assert ("larger" if factor > 1 else "smaller") in unc.items[0]
+    noise = sections["noise"]  # a solve without the robot's error: the pixel level only, and says so
+    assert len(noise.table[1]) == 1 and "taken as exact" in noise.text
