@@ -5,7 +5,12 @@ size agree with the arm's motion, do the rig file's intrinsics fit the images.""
 from __future__ import annotations
 
 import numpy as np
-from hybrid_handeye.calibrate.bundle.options import SCALE_ERROR, SCALE_WARNING, BundleOptions
+from hybrid_handeye.calibrate.bundle.options import (
+    FOCAL_REL_GIVEN,
+    SCALE_EXPLAINED_Z,
+    SCALE_WARNING,
+    BundleOptions,
+)
 from hybrid_handeye.calibrate.bundle.problem import Problem
 from hybrid_handeye.calibrate.errors import CalibrationInputError, DegenerateDataError
 from hybrid_handeye.calibrate.lsq import null_direction
@@ -87,17 +92,23 @@ def check_rig(dataset, opts, usable) -> None:
         raise DegenerateDataError("with the board on the tool a fixed camera must see it; none did.")
 
 
-def scale_message(dataset, k: float, what: str) -> str:
+def scale_message(dataset, k: float, what: str, explained: dict | None = None) -> str:
     s = float(dataset.board.square_length_m)
+    beyond = "" if explained is None else (
+        f" That is more than the robot's and the intrinsics' errors can explain (at most "
+        f"{100 * SCALE_EXPLAINED_Z * explained['total']:.2g} %: {SCALE_EXPLAINED_Z:g}x the combined 1-sigma of the "
+        f"arm's scale {100 * explained['robot']:.2g} %, the focal length's {100 * explained['focal']:.2g} % and "
+        f"the measurement's {100 * explained['measurement']:.2g} %).")
     return (f"{what}: the board poses the camera sees and the arm's motion disagree in scale by a factor of {k:.4g}: "
             f"the board's squares measure {k * s * 1e3:.3f} mm by the arm's motion, but board.square_length_m in the "
-            f"rig file says {s * 1e3:.3f} mm. Measure a printed square (printers often scale a page to fit) and set "
-            "board.square_length_m (and marker_length_m) to the measured size in metres. If the board is right, "
-            "the camera's intrinsics are off (focal length: check the rig file's K or use --refine-intrinsics) or "
-            "the arm poses (T_base_tcp) are not in metres. If the board, intrinsics and poses are right and the arm's "
-            "own motion is what is off (its kinematics), go on with --no-board-scale-check: the solve then keeps the "
-            "rig file's board size and the translations carry the arm's scale error; or let the solve estimate the "
-            "board's size from the arm's motion with --estimate-board-scale (reported with its 1-sigma).")
+            f"rig file says {s * 1e3:.3f} mm.{beyond} Measure a printed square (printers often scale a page to fit) "
+            "and set board.square_length_m (and marker_length_m) to the measured size in metres. If the board is "
+            "right, the camera's intrinsics are off (focal length: check the rig file's K or use "
+            "--refine-intrinsics) or the arm poses (T_base_tcp) are not in metres. If the board, intrinsics and poses "
+            "are right and the arm's own motion is what is off (its kinematics), go on with --no-board-scale-check: "
+            "the solve then keeps the rig file's board size and the translations carry the arm's scale error; or let "
+            "the solve estimate the board's size from the arm's motion with --estimate-board-scale (reported with "
+            "its 1-sigma).")
 
 
 def board_scale(prob: Problem) -> tuple[float, float] | None:
@@ -145,23 +156,56 @@ def degeneracy_message(prob: Problem) -> str:
             "that rotate the tool about different axes and tilt the board relative to the cameras.")
 
 
+def explainable_scale(prob: Problem, dataset, sd: float) -> dict:
+    """The relative scale discrepancy (1-sigma) between the board and the arm's motion that is no
+    mistake in the board's size: ``{robot, focal, measurement, total}`` (total: their root sum of
+    squares).
+
+    - robot: the arm's kinematics. Nominal kinematics err by a pose-dependent amount the solve
+      measures as the robot's translation noise ``s_t`` (errors in variables); over motions that
+      span ``L`` (RMS distance of the tcp positions from their centroid) such an error shifts the
+      apparent length of the motions, hence the board's scale, by up to ``s_t / L``. (Its random
+      share over the samples is already in the measurement's sigma; this is the systematic part.)
+    - focal: a focal length error scales every board translation the camera sees by the same
+      fraction: FOCAL_REL_GIVEN for intrinsics given in the rig file; 0 when they are refined (the
+      scale's sigma then already carries the focal length's uncertainty).
+    - measurement: ``sd``, the scale's own 1-sigma from the pixel (and random robot) noise.
+    """
+    robot = 0.0
+    if prob.eiv and len(dataset.samples) >= 2:
+        t = np.array([A[:3, 3] for _, A in dataset.samples.values()])
+        span = float(np.sqrt(np.mean(np.sum((t - t.mean(axis=0)) ** 2, axis=1))))
+        s_t = float(np.sqrt(np.mean(np.square(np.broadcast_to(prob.noise[1], 3)))))
+        robot = s_t / span if span > 0 else 0.0
+    focal = 0.0 if prob.opts.refine_intrinsics else FOCAL_REL_GIVEN
+    return {"robot": robot, "focal": focal, "measurement": float(sd),
+            "total": float(np.sqrt(robot ** 2 + focal ** 2 + sd ** 2))}
+
+
 def check_board_scale(prob: Problem, dataset, warnings: list) -> dict | None:
     """The board's size by the arm's motion (:func:`board_scale`) as ``{factor, sigma,
-    square_length_m}`` (None: not determined); beyond SCALE_ERROR (and 5 sigma) an error, beyond
-    SCALE_WARNING a warning appended to ``warnings``."""
+    square_length_m, explainable}`` (None: not determined). A discrepancy beyond SCALE_EXPLAINED_Z
+    times what the robot's and the intrinsics' errors explain (:func:`explainable_scale`; and 5
+    sigma) is an error: the board's size is wrong (exit 2, the message names the ways on); one
+    beyond SCALE_WARNING and 5 sigma but within that is a warning appended to ``warnings``."""
     scale = board_scale(prob)
     if scale is None:
         return None
     ds, sd = scale
     sq = float(dataset.board.square_length_m)
-    out = {"factor": 1 + ds, "sigma": sd, "square_length_m": (1 + ds) * sq}
-    if abs(ds) > max(SCALE_ERROR, 5 * sd):
-        raise CalibrationInputError(scale_message(dataset, 1 + ds, "the image-level solve"))
+    explained = explainable_scale(prob, dataset, sd)
+    out = {"factor": 1 + ds, "sigma": sd, "square_length_m": (1 + ds) * sq, "explainable": explained}
+    if abs(ds) > max(SCALE_EXPLAINED_Z * explained["total"], 5 * sd):
+        raise CalibrationInputError(scale_message(dataset, 1 + ds, "the image-level solve", explained))
     if abs(ds) > max(SCALE_WARNING, 5 * sd):
         warnings.append(f"the arm's motion puts the board's squares at {(1 + ds) * sq * 1e3:.3f} mm (+-"
                         f"{sd * sq * 1e3:.3f}), not the rig file's {sq * 1e3:.3f} mm (board.square_length_m): a "
-                        f"{abs(ds) * 100:.2g} % scale error biases the translations by about that fraction of the "
-                        "camera-board distance. Measure a printed square and fix board.square_length_m.")
+                        f"{abs(ds) * 100:.2g} % scale discrepancy, within what the arm's kinematics and the "
+                        f"intrinsics can explain ({SCALE_EXPLAINED_Z:g}x {100 * explained['total']:.2g} %), so the "
+                        "answer is written with the rig file's size. It biases the translations by about that "
+                        "fraction of the camera-board distance. Measure a printed square: if it is off, fix "
+                        "board.square_length_m; if it is right, the focal length (--refine-intrinsics) or the "
+                        "arm's kinematics are, and --estimate-board-scale lets the arm's motion set the scale.")
     return out
 
 

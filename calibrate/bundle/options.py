@@ -9,10 +9,14 @@ from hybrid_handeye.calibrate.lsq import LOSSES
 
 BOARD_MOUNTS = ("static", "tool")
 N_REFINED_DIST = 5  # k1 k2 p1 p2 k3 are refined; higher-order terms stay as given
-# board size vs the arm's motion (relative): a warning above SCALE_WARNING, exit 2 above SCALE_ERROR
-# (both only when beyond 5 sigma). 1 % is ~4 mm at 0.4 m from the board.
+# board size vs the arm's motion (relative; 1 % is ~4 mm at 0.4 m from the board): a warning above
+# SCALE_WARNING and 5 sigma; exit 2 only beyond SCALE_EXPLAINED_Z times what the robot's error and the
+# intrinsics can explain (calibrate.bundle.diagnostics.explainable_scale), and 5 sigma
 SCALE_WARNING = 0.002
-SCALE_ERROR = 0.01
+SCALE_EXPLAINED_Z = 3.0
+# 1-sigma of a given (not refined) focal length, relative: a factory or a chessboard calibration is good
+# to some 0.3-1 % (focus, temperature, another resolution); a focal error scales every PnP translation
+FOCAL_REL_GIVEN = 0.005
 # the board's size is judged from the arm's motion only where the motions fix the scale: the part of
 # the scale column of the AX=XB translation system outside the span of the t_X columns (relative)
 SCALE_OBSERVABLE = 0.05
@@ -35,7 +39,8 @@ class BundleOptions:
     corner_outlier_px: float = 1.0
     max_iterations: int = 100
     min_corners: int = 4
-    # compare the board's size with the arm's motion (scale_message): exit 2 beyond SCALE_ERROR
+    # compare the board's size with the arm's motion (scale_message): exit 2 beyond what robot and
+    # intrinsics error can explain
     check_board_scale: bool = True
     # with fixed intrinsics: warn when refining them would move a camera significantly (_intrinsics_check)
     check_intrinsics: bool = True
