@@ -263,8 +263,9 @@ class Section:
 
 
 def sections(data: ReportData, figures, export_files) -> list[Section]:
-    """What the report says, in order: cameras, intrinsics, errors against the truth, warnings,
-    outliers, the figure sections (groups with its table), the files written."""
+    """What the report says, in order: cameras, the model's and the empirical 1-sigma, the noise
+    levels, intrinsics, errors against the truth, warnings, outliers, the figure sections (groups
+    with its table), the files written."""
     rows = camera_rows(data)
     out = [Section("cameras", "Cameras", table=_camera_table(data, rows))]
     unc = uncertainty_rows(data)

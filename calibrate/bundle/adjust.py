@@ -24,6 +24,7 @@ from hybrid_handeye.calibrate.bundle.initialise import initialise
 from hybrid_handeye.calibrate.bundle.options import BundleOptions
 from hybrid_handeye.calibrate.bundle.problem import Problem
 from hybrid_handeye.calibrate.bundle.result import BundleResult
+from hybrid_handeye.calibrate.bundle.robot import PINNED_SHARE, drop_unsupported
 from hybrid_handeye.calibrate.errors import CalibrationInputError, DegenerateDataError
 
 # errors in variables: the first pass's noise levels (pixels; robot m and rad per tool axis), then estimated
@@ -31,9 +32,8 @@ INITIAL_NOISE = (0.5, np.full(3, 1e-3), np.full(3, np.radians(0.05)))
 NOISE_BOUNDS = ((1e-3, 20.0), (1e-6, 0.05), (1e-6, 0.05))
 SCALE_PASSES = 4  # --estimate-board-scale: solves with the board re-scaled, at most
 NOISE_TOL = 0.05  # relative change of every noise level below which the variance components have converged
-# a robot noise level still falling while the pixels hold less than this share of its information:
-# the prior already pins the corrections (the solve is the plain bundle adjustment), stop there
-PINNED_SHARE = 0.2
+# a robot noise level still falling while the pixels hold less than PINNED_SHARE of its information:
+# the prior already pins the corrections, stop there (drop_unsupported then tests it against zero)
 # a sample whose pose correction is beyond this many of the robot's sigmas (and 3x the median), 6 dof:
 # its reported pose contradicts its images (a bumped board, a pose from another moment): flagged
 SAMPLE_Z = 6.0
@@ -170,6 +170,11 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
         if not (changed or rescale):
             break
         state = state.copy_state()
+    if prob.eiv:  # robot levels the data do not support: dropped to the floor (the arm exact there)
+        prob = drop_unsupported(prob, lambda nz, p=prob: Problem(dataset, opts, active, p.state.copy_state(), P_all,
+                                                                  p.scale, keep, noise=nz),
+                                (NOISE_BOUNDS[1][0], NOISE_BOUNDS[2][0]), opts.max_iterations)
+        state = prob.state
     cov, sigma_px, H_ok = prob.covariance()
     if not H_ok:
         raise DegenerateDataError(degeneracy_message(prob))

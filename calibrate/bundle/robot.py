@@ -5,7 +5,8 @@ The true arm pose of a sample (``State.tcp``) is an unknown; its prior rows ``[t
 log(R R_A^T)]`` against the reported pose ``A`` weigh ``(sigma_px / sigma_robot)^2`` beside the
 pixel rows (weight 1). The noise levels are estimated by variance components: each group's
 weighted square sum over its redundancy (Helmert / Foerstner), the redundancies from the
-eliminated tcp blocks of ``H^-1``. A sample whose correction is many robot sigmas off is an
+eliminated tcp blocks of ``H^-1``. A level the data do not support (:func:`drop_unsupported`) is
+set to its floor, the arm's pose then exact in that component. A sample whose correction is many robot sigmas off is an
 outlier (its images contradict its reported pose).
 """
 
@@ -133,3 +134,41 @@ class ArmPoseTerms:
         sig = np.where(red >= 1, np.sqrt(np.sum(pr ** 2, axis=0) / np.maximum(red, 1e-12)), old)
         sp = float(np.sqrt(ss_px / red_px)) if red_px >= 1 else sp
         return sp, sig[:3], sig[3:]
+
+
+
+# a robot level the pixels hold less than this share of the information on, and still falling, is
+# tested against zero: Helmert's iteration only creeps towards zero there (its precision grows by one
+# pixel-precision per round) and the solve stops it (adjust.py), and a level held up there inflates
+# the 1-sigma. (Testing levels the pixels see better, up to half of their information, dropped the
+# tool-z translation of a real arm and made its split halves disagree more.)
+PINNED_SHARE = 0.2
+DROP_Z = 3.0  # the drop is refused when the cost rises by more than this many sigmas of its chi-square
+
+
+def drop_unsupported(prob, make, floor: tuple[float, float], max_iterations: int):
+    """The solved errors-in-variables problem ``prob``, or one solved again (``make(noise)`` builds
+    it) with the robot levels the data do not support at their ``floor`` (translation m, rotation
+    rad). Tested: the levels pinned by the prior (the pixels' share of their information below
+    PINNED_SHARE) whose variance-component estimate is not above them. The drop is a test of "no
+    robot error in these components": the cost (pixel units) rises by ``dC``; with ``nu`` the
+    pixels' share of those components summed over the samples (the degrees of freedom the
+    corrections took), ``2 dC / sigma_px^2`` is about chi-square(nu) when there is none, so a rise
+    beyond ``nu + DROP_Z sqrt(2 nu)`` keeps the levels (the data need them)."""
+    prob.covariance()
+    est = prob.variance_components()
+    if est is None:
+        return prob
+    sp, st_, sr = prob.noise
+    old = np.r_[np.broadcast_to(st_, 3), np.broadcast_to(sr, 3)]
+    share = np.r_[prob.vc_share[1], prob.vc_share[2]]
+    lo = np.repeat(floor, 3)
+    drop = (share < PINNED_SHARE) & (np.r_[est[1], est[2]] <= old) & (old > lo)
+    if not np.any(drop):
+        return prob
+    new = np.where(drop, lo, old)
+    cand = make((sp, new[:3], new[3:]))
+    cand.solve(max_iterations)
+    nu = float(np.sum(share[drop]) * len(prob.tcp_samples))
+    chi2 = 2.0 * (cand._final[1] - prob._final[1]) / sp ** 2
+    return cand if chi2 <= nu + DROP_Z * np.sqrt(2.0 * nu) else prob
