@@ -95,7 +95,8 @@ def test_a_scale_error_the_arm_can_explain_is_a_warning_and_the_answer_is_writte
     bs = y["board_scale_by_arm_motion"]
     assert abs(bs["factor"] - 1.007) < max(3 * bs["sigma"], 5e-4), bs  # the arm's scale, measured
     ex = bs["explainable"]
-    assert abs(bs["factor"] - 1) < 3 * ex["total"] and ex["focal"] == 0.005 and ex["robot"] > 0
+    # the robot's noise here is the scale's own misfit (the arm is exact otherwise): no explanation
+    assert abs(bs["factor"] - 1) < 3 * ex["total"] and ex["focal"] == 0.005 and ex["robot"] < 0.001
     warned = [w for w in y["warnings"] if "scale discrepancy" in w]
     assert warned and "within what the arm's kinematics and the intrinsics can explain" in warned[0]
     assert "--estimate-board-scale" in warned[0]

@@ -156,7 +156,7 @@ def degeneracy_message(prob: Problem) -> str:
             "that rotate the tool about different axes and tilt the board relative to the cameras.")
 
 
-def explainable_scale(prob: Problem, dataset, sd: float) -> dict:
+def explainable_scale(prob: Problem, dataset, sd: float, ds: float = 0.0) -> dict:
     """The relative scale discrepancy (1-sigma) between the board and the arm's motion that is no
     mistake in the board's size: ``{robot, focal, measurement, total}`` (total: their root sum of
     squares).
@@ -166,6 +166,9 @@ def explainable_scale(prob: Problem, dataset, sd: float) -> dict:
       span ``L`` (RMS distance of the tcp positions from their centroid) such an error shifts the
       apparent length of the motions, hence the board's scale, by up to ``s_t / L``. (Its random
       share over the samples is already in the measurement's sigma; this is the systematic part.)
+      A scale discrepancy ``ds`` itself misfits the arm's translations by up to ``|ds| L``, which
+      the corrections absorb and ``s_t`` grows by: that part is no explanation and is taken out,
+      ``sqrt(max(s_t^2 - (ds L)^2, 0)) / L`` (a 3 % mis-sized print raised ``s_t`` from 0 to 1.1 mm).
     - focal: a focal length error scales every board translation the camera sees by the same
       fraction: FOCAL_REL_GIVEN for intrinsics given in the rig file; 0 when they are refined (the
       scale's sigma then already carries the focal length's uncertainty).
@@ -176,7 +179,7 @@ def explainable_scale(prob: Problem, dataset, sd: float) -> dict:
         t = np.array([A[:3, 3] for _, A in dataset.samples.values()])
         span = float(np.sqrt(np.mean(np.sum((t - t.mean(axis=0)) ** 2, axis=1))))
         s_t = float(np.sqrt(np.mean(np.square(np.broadcast_to(prob.noise[1], 3)))))
-        robot = s_t / span if span > 0 else 0.0
+        robot = float(np.sqrt(max(s_t ** 2 - (ds * span) ** 2, 0.0))) / span if span > 0 else 0.0
     focal = 0.0 if prob.opts.refine_intrinsics else FOCAL_REL_GIVEN
     return {"robot": robot, "focal": focal, "measurement": float(sd),
             "total": float(np.sqrt(robot ** 2 + focal ** 2 + sd ** 2))}
@@ -193,7 +196,7 @@ def check_board_scale(prob: Problem, dataset, warnings: list) -> dict | None:
         return None
     ds, sd = scale
     sq = float(dataset.board.square_length_m)
-    explained = explainable_scale(prob, dataset, sd)
+    explained = explainable_scale(prob, dataset, sd, ds)
     out = {"factor": 1 + ds, "sigma": sd, "square_length_m": (1 + ds) * sq, "explainable": explained}
     if abs(ds) > max(SCALE_EXPLAINED_Z * explained["total"], 5 * sd):
         raise CalibrationInputError(scale_message(dataset, 1 + ds, "the image-level solve", explained))
