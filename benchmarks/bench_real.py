@@ -8,7 +8,8 @@ No ground truth exists for real data, so per data set (a capture folder) this me
   half-splits (even/odd, then random), as RMS discrepancies (the best OpenCV method over all of
   them): one split of 10 + 10 samples is a single noisy draw;
 - **honest 1-sigma**: that discrepancy / the halves' combined 1-sigma ``sqrt(s_even^2 +
-  s_odd^2)`` (target <= 2; about 1 when the 1-sigma is honest);
+  s_odd^2)`` (target <= 2; about 1 when the 1-sigma is honest), the reported one (inflated where
+  the jackknife is significantly larger) and the model's;
 - **coverage**: views our detector finds and the solve uses / views any of OpenCV's detectors
   finds with any of several settings (target 1).
 
@@ -127,12 +128,18 @@ def measure(name: str, folder: Path, tool: bool, detector_params: dict, workers:
     full = solve_image_level(ds, None, args)
     used = int(full.cameras[camera].extra.get("views_used", len(found)))
     per = []  # per split: ours (mm, deg), combined 1-sigma (mm, deg), OpenCV {method: (mm, deg)}
-    bench = dataclasses.replace(args, empirical_sigma=False)  # the jackknife changes neither answer nor 1-sigma
+    model = []  # per split: the model's combined 1-sigma (before the jackknife's inflation)
+    inflated = 0  # halves whose 1-sigma the jackknife inflated
     for halves in splits(ds, n_splits):
-        res = [solve_image_level(subset(ds, h), None, bench).cameras[camera] for h in halves]
+        res = [solve_image_level(subset(ds, h), None, args).cameras[camera] for h in halves]
         rot, tr = tf.pose_error(res[0].T, res[1].T)
         sig = (float(np.hypot(res[0].sigma_translation_mm, res[1].sigma_translation_mm)),
                float(np.hypot(res[0].sigma_rotation_deg, res[1].sigma_rotation_deg)))
+        inflated += sum(any(f["factor"] > 1 for f in r.extra.get("sigma_inflation", {}).values()) for r in res)
+        sm = [r.extra.get("sigma_model", {"translation_mm": r.sigma_translation_mm,
+                                          "rotation_deg": r.sigma_rotation_deg}) for r in res]
+        model.append((float(np.hypot(sm[0]["translation_mm"], sm[1]["translation_mm"])),
+                      float(np.hypot(sm[0]["rotation_deg"], sm[1]["rotation_deg"]))))
         cv = {m: (tf.pose_error(*Ts)[1] * 1e3, np.degrees(tf.pose_error(*Ts)[0]))
               for m, Ts in opencv_halves(ds, camera, tool, halves).items()}
         per.append(((tr * 1e3, np.degrees(rot)), sig, cv))
@@ -149,7 +156,9 @@ def measure(name: str, folder: Path, tool: bool, detector_params: dict, workers:
             "cv_deg": cv[best_deg][1], "cv_deg_by": best_deg.lower(), "t_detect": t_detect,
             "splits": len(per), "ours_rms": ours, "cv_rms": (cv_rms[all_mm][0], cv_rms[all_deg][1]),
             "cv_rms_by": (all_mm.lower(), all_deg.lower()),
-            "z_rms": [rms([p[0][i] / p[1][i] for p in per]) for i in (0, 1)]}
+            "z_rms": [rms([p[0][i] / p[1][i] for p in per]) for i in (0, 1)],
+            "z_model_rms": [rms([p[0][i] / m[i] for p, m in zip(per, model)]) for i in (0, 1)],
+            "inflated": inflated}
 
 
 def main(argv=None) -> int:
@@ -186,11 +195,12 @@ def main(argv=None) -> int:
         print(" | ".join(cells))
     if rows and rows[0]["splits"] > 1:
         print(f"over {rows[0]['splits']} half-splits (RMS): set | ours mm | ours deg | OpenCV mm | OpenCV deg | "
-              "ratio mm | ratio deg | d/sig mm | d/sig deg")
+              "ratio mm | ratio deg | d/sig mm | d/sig deg | d/model sig mm | d/model sig deg | halves inflated")
         for r in rows:
-            o, c, by, z = r["ours_rms"], r["cv_rms"], r["cv_rms_by"], r["z_rms"]
+            o, c, by, z, zm = r["ours_rms"], r["cv_rms"], r["cv_rms_by"], r["z_rms"], r["z_model_rms"]
             print(f"{r['set']} | {o[0]:.2f} | {o[1]:.3f} | {c[0]:.2f} ({by[0]}) | {c[1]:.3f} ({by[1]}) | "
-                  f"{o[0] / c[0]:.2f} | {o[1] / c[1]:.2f} | {z[0]:.1f} | {z[1]:.1f}")
+                  f"{o[0] / c[0]:.2f} | {o[1] / c[1]:.2f} | {z[0]:.2f} | {z[1]:.2f} | {zm[0]:.2f} | {zm[1]:.2f} | "
+                  f"{r['inflated']}/{2 * r['splits']}")
     print("targets: ratio <= 1 (our halves agree at least as well as OpenCV's best), diff/1-sigma <= 2, "
           "used/any = 1")
     return 0

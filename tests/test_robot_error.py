@@ -81,9 +81,14 @@ def test_empirical_sigma_warns_when_the_model_ignores_the_robot(noisy_arm):
     hit = [w for w in exact.warnings if "disagree by more than 2x" in w]
     assert hit and "larger" in hit[0] and "robot kinematics" in hit[0], exact.warnings
     for cam in truth.cameras:
-        assert exact.empirical_sigma[cam]["translation_mm"] > 2 * sigmas(exact, cam)[0] * 1e3
+        m_t = np.sqrt(np.trace(exact.model_covariance[cam][:3, :3]))
+        assert exact.empirical_sigma[cam]["translation_mm"] > 2 * m_t * 1e3
+        # so the reported 1-sigma is inflated to the jackknife's, the model's kept beside it
+        assert np.isclose(sigmas(exact, cam)[0] * 1e3, exact.empirical_sigma[cam]["translation_mm"])
+    assert [w for w in exact.warnings if "inflated" in w and "pose-dependent" in w], exact.warnings
     # with the arm's error modelled, model and jackknife agree within 2x: no warning
-    assert not [w for w in eiv.warnings if "disagree" in w], eiv.warnings
+    assert not [w for w in eiv.warnings if "disagree" in w or "inflated" in w], eiv.warnings
+    assert all(np.allclose(eiv.covariance[n], eiv.model_covariance[n]) for n in truth.cameras)
     result = eiv.to_calibration_result(ds)
     out = result.to_dict()
     assert out["cameras"]["wrist"]["sigma_empirical"]["translation_mm"] > 0

@@ -19,7 +19,14 @@ from hybrid_handeye.calibrate.bundle.diagnostics import (
     intrinsics_check,
     single_pose_warnings,
 )
-from hybrid_handeye.calibrate.bundle.empirical import disagreement_warnings, empirical_sigma
+from hybrid_handeye.calibrate.bundle.empirical import (
+    disagreement_warnings,
+    empirical_sigma,
+    inflate,
+    inflation_factors,
+    inflation_warning,
+    jackknife,
+)
 from hybrid_handeye.calibrate.bundle.initialise import initialise
 from hybrid_handeye.calibrate.bundle.kinematic import initial_mode, kinematic_summary, supports_estimation
 from hybrid_handeye.calibrate.bundle.options import BundleOptions
@@ -238,7 +245,8 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
                             robot_translation_mm_tool_xyz=[float(v * 1e3) for v in st_],
                             robot_rotation_deg_tool_xyz=[float(np.degrees(v)) for v in sr])
     cams_cov = {n: cov[("cam", n)] for n in state.cams}
-    emp = empirical_sigma(dataset, prob, active, P_all, keep) if opts.empirical_sigma else {}
+    jk = jackknife(dataset, prob, active, P_all, keep) if opts.empirical_sigma else {}
+    emp = empirical_sigma(jk)
     kin_info, seen = {"mode": "off", "applied": False, "why": kin_why or "no view depends on the arm's pose"}, {}
     if prob.kin is not None:  # the kinematic parameters' share (consider covariance or posterior)
         if kin_pending:
@@ -248,9 +256,18 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
         if uncorrected is not None and prob.kin_estimate:
             kin_info["uncorrected"] = {n: T.tolist() for n, T in uncorrected.items() if n in state.cams}
     # the jackknife sees no session-wide kinematic bias: compared with the share it can see
-    warnings += disagreement_warnings(emp, {n: c + seen.get(n, 0.0) for n, c in cams_cov.items()})
+    visible = {n: c + seen.get(n, 0.0) for n, c in cams_cov.items()}
+    warnings += disagreement_warnings(emp, visible)
     if prob.kin is not None:
         cams_cov = {n: c + shares[n] if n in shares else c for n, c in cams_cov.items()}
+    model_cov, inflation = dict(cams_cov), {}
+    for n, j in jk.items():  # a jackknife significantly above the model: the visible part inflated to it
+        if n in visible:
+            f = inflation_factors(j["cov"], visible[n], j["units"])
+            inflation[n] = f
+            if any(b["factor"] > 1 for b in f.values()):
+                cams_cov[n] = inflate(visible[n], f) + (model_cov[n] - visible[n])
+                warnings.append(inflation_warning(n, model_cov[n], f, j["units"], j["by"]))
     board_cov = {k[1]: v for k, v in cov.items() if k[0] == "board"}
     isig = {n: {"fx": s[0], "fy": s[1], "cx": s[2], "cy": s[3], "dist": list(s[4:])}
             for (kind, n), s in cov.items() if kind == "intr"}
@@ -263,7 +280,8 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
         view_rms=rms, view_flagged=flagged, camera_rms=camera_rms, sigma_px=sigma_px, convergence=convergence,
         options=opts, warnings=warnings + init.warnings, initial=initial_cams, samples_used=len(used_samples),
         corner_keep={i: m for i, m in keep.items() if not flagged[i]}, board_scale=board_scale_info,
-        intrinsics_check=intr_check, noise=noise_levels, empirical_sigma=emp, kinematics=kin_info)
+        intrinsics_check=intr_check, noise=noise_levels, empirical_sigma=emp, kinematics=kin_info,
+        model_covariance=model_cov, sigma_inflation=inflation)
     n_rej = sum(int((~m).sum()) for m in res.corner_keep.values())
     if n_rej:
         res.warnings.append(f"{n_rej} outlier corner(s) in {len(res.corner_keep)} view(s) were left out.")

@@ -12,6 +12,15 @@ When the two disagree by more than :data:`DISAGREE` the result carries a warning
 sigma well above the model's means an error the model leaves out (pose-dependent robot
 kinematics, wrong intrinsics, a board that moved, correlated corner errors); well below it
 usually means the model over-states a noise level (or too few units to tell).
+
+Where the jackknife is significantly larger, the reported covariance is inflated
+(:func:`inflation_factors`, :func:`inflate`). The test, per camera and block (translation,
+rotation): with the model right, the jackknife covariance ``J`` of K units is about
+``Wishart(K - 1, S) / (K - 1)`` (``S``: the model's covariance), so ``tr J / tr S`` is about
+``chi2(nu) / nu`` with the Satterthwaite degrees of freedom ``nu = (K - 1) (sum l)^2 / sum l^2``
+(``l``: the eigenvalues of ``S``'s block; ``nu`` from K - 1 to 3 (K - 1)). Above its
+``1 - ALPHA`` quantile the model misses an error: the block is scaled by ``tr J / tr S``, so its
+1-sigma becomes the jackknife's. A model that is right fires at the rate ALPHA per block.
 """
 
 from __future__ import annotations
@@ -19,11 +28,14 @@ from __future__ import annotations
 import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle.problem import Problem
+from scipy.stats import chi2
 
 MAX_UNITS = 8  # jackknife units (groups or sample blocks)
 MIN_UNITS = 5
 MIN_GROUPS = 5  # with at least this many groups the units are groups
 DISAGREE = 2.0
+ALPHA = 0.05  # false-alarm rate of the inflation test, per camera and block (translation, rotation)
+BLOCKS = (("translation", slice(0, 3)), ("rotation", slice(3, 6)))
 
 
 def jackknife_units(views, active) -> tuple[np.ndarray, str]:
@@ -49,9 +61,9 @@ def _delta(T: np.ndarray, T0: np.ndarray) -> np.ndarray:
     return np.r_[T[:3, 3] - T0[:3, 3], tf.log_so3(T[:3, :3] @ T0[:3, :3].T)]
 
 
-def empirical_sigma(dataset, prob: Problem, active, P_all, keep, max_iterations: int = 8) -> dict:
-    """Per camera of ``prob`` (solved): ``{translation_mm, rotation_deg, units, by}``; {} when there
-    are fewer than MIN_UNITS units or a jackknife solve leaves a camera out."""
+def jackknife(dataset, prob: Problem, active, P_all, keep, max_iterations: int = 8) -> dict:
+    """Per camera of ``prob`` (solved): ``{cov (6x6, [dt, dphi]), units, by}``; {} when there are
+    fewer than MIN_UNITS units or a jackknife solve leaves a camera out."""
     views = dataset.views
     unit, by = jackknife_units(views, active)
     K = int(unit.max()) + 1
@@ -74,12 +86,53 @@ def empirical_sigma(dataset, prob: Problem, active, P_all, keep, max_iterations:
             deltas[n].append(_delta(p.state.cams[n], full.cams[n]))
     out = {}
     for n, d in deltas.items():
-        d = np.asarray(d)
-        dev = d - d.mean(axis=0)
-        cov = (K - 1) / K * dev.T @ dev
-        out[n] = {"translation_mm": float(np.sqrt(np.trace(cov[:3, :3])) * 1e3),
-                  "rotation_deg": float(np.degrees(np.sqrt(np.trace(cov[3:, 3:])))), "units": K, "by": by}
+        dev = np.asarray(d) - np.mean(d, axis=0)
+        out[n] = {"cov": (K - 1) / K * dev.T @ dev, "units": K, "by": by}
     return out
+
+
+def empirical_sigma(jk: dict) -> dict:
+    """Per camera of a :func:`jackknife`: ``{translation_mm, rotation_deg, units, by}``."""
+    return {n: {"translation_mm": float(np.sqrt(np.trace(j["cov"][:3, :3])) * 1e3),
+                "rotation_deg": float(np.degrees(np.sqrt(np.trace(j["cov"][3:, 3:])))),
+                "units": j["units"], "by": j["by"]} for n, j in jk.items()}
+
+
+def inflation_factors(J: np.ndarray, S: np.ndarray, K: int) -> dict:
+    """The test of the module docstring for a jackknife covariance ``J`` (``K`` units) against the
+    model's ``S`` (6x6 each): per block ``{ratio: tr J / tr S, limit: its 1 - ALPHA quantile,
+    dof: nu, factor: ratio when above limit else 1}``."""
+    out = {}
+    for name, b in BLOCKS:
+        lam = np.clip(np.linalg.eigvalsh(S[b, b]), 0.0, None)
+        tr_s = float(lam.sum())
+        if not tr_s > 0:
+            continue
+        nu = (K - 1) * tr_s ** 2 / float(np.sum(lam ** 2))
+        ratio, limit = float(np.trace(J[b, b])) / tr_s, float(chi2.ppf(1 - ALPHA, nu) / nu)
+        out[name] = {"ratio": ratio, "limit": limit, "dof": nu, "factor": ratio if ratio > limit else 1.0}
+    return out
+
+
+def inflate(cov: np.ndarray, factors: dict) -> np.ndarray:
+    """``cov`` with each block's rows and columns scaled by the square root of its factor (the
+    block's variance times the factor; positive semi-definite stays so)."""
+    d = np.ones(6)
+    for name, b in BLOCKS:
+        d[b] = np.sqrt(factors.get(name, {}).get("factor", 1.0))
+    return cov * np.outer(d, d)
+
+
+def inflation_warning(name: str, model: np.ndarray, factors: dict, units: int, by: str) -> str:
+    """The warning for a camera whose covariance was inflated (``model``: the model's 6x6)."""
+    m_mm = float(np.sqrt(max(np.trace(model[:3, :3]), 0.0)) * 1e3)
+    m_deg = float(np.degrees(np.sqrt(max(np.trace(model[3:, 3:]), 0.0))))
+    what = ", ".join(f"{k} x{np.sqrt(f['factor']):.2f}" for k, f in factors.items() if f["factor"] > 1)
+    return (f"camera '{name}': the reported 1-sigma is inflated ({what}) to the jackknife's over {units} {by}, "
+            f"which is significantly larger than the model's ({m_mm:.3f} mm, {m_deg:.4f} deg; a chi-square test "
+            f"at {ALPHA:g} false alarms): the data scatter more than independent per-sample errors explain, "
+            "most likely the arm's pose-dependent (correlated) error, else wrong intrinsics or a board that "
+            "moved; the model's 1-sigma is kept as sigma_model.")
 
 
 def disagreement_warnings(emp: dict, model: dict[str, np.ndarray]) -> list[str]:

@@ -43,6 +43,11 @@ class BundleResult:
     # the robot's kinematic error (calibrate/bundle/kinematic.py): mode, applied, why, prior, the
     # 1-sigma share per camera (sigma_share, inside the covariance above) and the correction
     kinematics: dict = field(default_factory=dict)
+    # the model's covariance per camera; ``covariance`` is it, inflated where the jackknife is
+    # significantly larger (calibrate/bundle/empirical.py); sigma_inflation: per camera and block
+    # (translation, rotation) the test's {ratio, limit, dof, factor} (factor 1: not inflated)
+    model_covariance: dict = field(default_factory=dict)
+    sigma_inflation: dict = field(default_factory=dict)
 
     def T_cam_board(self, view) -> np.ndarray:
         """The estimated board pose in the view's camera."""
@@ -77,6 +82,12 @@ class BundleResult:
                        "views_flagged": int(np.sum(sel & self.view_flagged))}
             if name in self.empirical_sigma:
                 c.extra["sigma_empirical"] = dict(self.empirical_sigma[name])
+            if name in self.sigma_inflation:
+                m = self.model_covariance[name]
+                c.extra["sigma_model"] = {"translation_mm": float(np.sqrt(max(np.trace(m[:3, :3]), 0.0)) * 1e3),
+                                          "rotation_deg": float(np.degrees(np.sqrt(max(np.trace(m[3:, 3:]), 0.0))))}
+                c.extra["sigma_inflation"] = {b: {k: float(v) for k, v in f.items()}
+                                              for b, f in self.sigma_inflation[name].items()}
             if name in self.kinematics.get("sigma_share", {}):
                 c.extra["sigma_robot_kinematics"] = dict(self.kinematics["sigma_share"][name])
             cams[name] = c

@@ -24,3 +24,17 @@ def perturb_tcp(dataset, sigma_t_m: float, sigma_r_rad: float, rng) -> tuple:
     views = [dataclasses.replace(v, T_base_tcp=rep[v.sample]) for v in dataset.views]
     samples = {s: (g, rep[s]) for s, (g, _) in dataset.samples.items()}
     return dataclasses.replace(dataset, views=views, samples=samples), true
+
+
+def offset_tcp_per_group(dataset, sigma_t_m: float, sigma_r_rad: float, rng):
+    """The dataset with pose-dependent (correlated) arm error: every sample of a group (one region
+    of the workspace) reports its pose with the same 6-dof error in the tool frame, reported =
+    ``true @ [exp(dphi), dt]`` with ``dt ~ N(0, sigma_t_m^2 I3)``, ``dphi ~ N(0, sigma_r_rad^2 I3)``
+    per group; the views stay rendered from the true poses."""
+    rng = np.random.default_rng(rng)
+    groups = sorted({g for g, _ in dataset.samples.values()})
+    err = {g: tf.make_T(tf.exp_so3(rng.normal(scale=sigma_r_rad, size=3)), rng.normal(scale=sigma_t_m, size=3))
+           for g in groups}
+    rep = {s: A @ err[g] for s, (g, A) in dataset.samples.items()}
+    views = [dataclasses.replace(v, T_base_tcp=rep[v.sample]) for v in dataset.views]
+    return dataclasses.replace(dataset, views=views, samples={s: (g, rep[s]) for s, (g, _) in dataset.samples.items()})
