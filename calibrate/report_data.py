@@ -295,9 +295,14 @@ def uncertainty_rows(data: ReportData) -> list[dict]:
         emp = (cam.extra or {}).get("sigma_empirical")
         if not emp:
             continue
-        row = {"camera": name, "model_t_mm": cam.sigma_translation_mm, "model_rot_deg": cam.sigma_rotation_deg,
+        # the model's own 1-sigma: ``sigma_model`` when the reported one was inflated to the jackknife's
+        model = (cam.extra or {}).get("sigma_model") or {"translation_mm": cam.sigma_translation_mm,
+                                                          "rotation_deg": cam.sigma_rotation_deg}
+        row = {"camera": name, "model_t_mm": model["translation_mm"], "model_rot_deg": model["rotation_deg"],
                "emp_t_mm": float(emp["translation_mm"]), "emp_rot_deg": float(emp["rotation_deg"]),
-               "units": int(emp["units"]), "by": str(emp["by"])}
+               "units": int(emp["units"]), "by": str(emp["by"]),
+               "reported_t_mm": cam.sigma_translation_mm, "reported_rot_deg": cam.sigma_rotation_deg,
+               "inflated": bool((cam.extra or {}).get("sigma_inflation"))}
         row["ratio_t"] = row["emp_t_mm"] / row["model_t_mm"] if row["model_t_mm"] else None
         row["ratio_rot"] = row["emp_rot_deg"] / row["model_rot_deg"] if row["model_rot_deg"] else None
         ratios = [r for r in (row["ratio_t"], row["ratio_rot"]) if r is not None]

@@ -46,7 +46,7 @@ def test_report_shows_the_empirical_sigma_beside_the_model_one(solved):
     assert set(rows) == {"wrist", "fixed"}
     for name, row in rows.items():
         c = y["cameras"][name]
-        emp, model = c["sigma_empirical"], c["sigma"]
+        emp, model = c["sigma_empirical"], c.get("sigma_model", c["sigma"])  # the model's own, before inflation
         assert emp["by"] == "groups" and emp["units"] == 5
         assert row[1] == f"{model['translation_mm']:.3f}" and row[2] == f"{emp['translation_mm']:.3f}"
         assert row[4] == f"{model['rotation_deg']:.4f}" and row[5] == f"{emp['rotation_deg']:.4f}"
@@ -54,6 +54,8 @@ def test_report_shows_the_empirical_sigma_beside_the_model_one(solved):
         assert row[3] == f"{rt:.2f}" and row[6] == f"{rr:.2f}"
         assert row[7] == "5 groups"
         assert row[8] == ("yes" if 0.5 <= min(rt, rr) and max(rt, rr) <= 2 else "no: see below")
+        reported = f"{c['sigma']['translation_mm']:.3f}, {c['sigma']['rotation_deg']:.4f}"
+        assert row[9] == reported + (" (inflated)" if "sigma_inflation" in c else "")
     assert "Uncertainty: the model's and the empirical 1-sigma" in md
 
 
@@ -98,3 +100,20 @@ def test_a_disagreement_is_shown_with_its_warning(tmp_path, factor, agree):
         assert ("larger" if factor > 1 else "smaller") in unc.items[0]
     noise = sections["noise"]  # a solve without the robot's error: the pixel level only, and says so
     assert len(noise.table[1]) == 1 and "taken as exact" in noise.text
+
+
+def test_an_inflated_sigma_shows_the_models_own_beside_the_reported_one():
+    """When the solve inflated the reported 1-sigma to the jackknife's, the model column shows
+    ``sigma_model`` (not the inflated value) and the reported column says it was inflated."""
+    from hybrid_handeye.calibrate.report_data import ReportData
+
+    res = _result(3.0)
+    c = res.cameras["wrist"]
+    model_t, model_r = c.sigma_translation_mm, c.sigma_rotation_deg
+    c.extra["sigma_model"] = {"translation_mm": model_t, "rotation_deg": model_r}
+    c.extra["sigma_inflation"] = {"translation": {"factor": 9.0}}
+    c.sigma_translation_mm = 3.0 * model_t  # the reported one: the jackknife's
+    sections = {s.key: s for s in report_html.sections(ReportData(result=res, noise=dict(res.extra["noise"])), [], [])}
+    row = sections["uncertainty"].table[1][0]
+    assert row[1] == f"{model_t:.3f}" and row[3] == "3.00"  # against the model's own sigma
+    assert row[9] == f"{3.0 * model_t:.3f}, {model_r:.4f} (inflated)"
