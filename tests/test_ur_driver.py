@@ -195,21 +195,35 @@ def _arrive(controller):
     return hook
 
 
+class _CtrlCDuringWait:
+    """``time`` as drivers/ur.py sees it, where Ctrl-C arrives in the move's wait loop once
+    ``after_s`` have passed: Python raises KeyboardInterrupt in the waiting code (here at its
+    sleep) whichever thread runs the test (a pytest-xdist worker need not be the main thread)."""
+
+    def __init__(self, after_s: float):
+        self.at = time.monotonic() + after_s
+
+    def __getattr__(self, name):  # monotonic, time_ns, ...: the real clock
+        return getattr(time, name)
+
+    def sleep(self, s: float) -> None:
+        if time.monotonic() >= self.at:
+            self.at = float("inf")  # once
+            raise KeyboardInterrupt
+        time.sleep(s)
+
+
 def test_a_move_that_is_interrupted_or_never_ends_is_stopped(controller, monkeypatch):
-    import _thread
-    import threading
+    import hybrid_handeye.drivers.ur as ur_module
 
     log = ControlLog()
     use_fake_control(monkeypatch, log)
     target = pose_to_matrix([POSE[0] + 0.01] + POSE[1:])  # the arm never gets there: nothing moves it
     with URRobot(_cfg(controller, move_timeout_margin_s=60.0), control=True) as robot:
-        timer = threading.Timer(0.15, _thread.interrupt_main)  # Ctrl-C while the move runs
-        timer.start()
-        try:
+        with monkeypatch.context() as mp:
+            mp.setattr(ur_module, "time", _CtrlCDuringWait(0.15))  # Ctrl-C while the move runs
             with pytest.raises(KeyboardInterrupt):
                 robot.move_to(target, 0.5, 1.0)
-        finally:
-            timer.cancel()
         assert log.names()[-2:] == ["moveL", "stopL"]
         robot.settings = dataclasses.replace(robot.settings, move_timeout_margin_s=0.3)  # frozen: a new set
         with pytest.raises(RobotFault, match="did not complete the move within 0.5 s"):
