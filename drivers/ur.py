@@ -57,7 +57,7 @@ from hybrid_handeye.drivers.ur_safety import (
     unlock_protective_stop,
 )
 from hybrid_handeye.drivers.ur_settings import DASHBOARD_PORT, URSettings, host_problem
-from hybrid_handeye.drivers.ur_state import ClockWatch, matrix_to_pose, pose_to_matrix
+from hybrid_handeye.drivers.ur_state import ClockWatch, MoveWatch, matrix_to_pose, pose_to_matrix
 
 __all__ = ["ARRIVED_M", "ARRIVED_RAD", "DASHBOARD_PORT", "FAULT_HELP", "MAX_TOOL_ACCELERATION_M_S2",
            "MAX_TOOL_SPEED_M_S", "RTDE_PORT", "URRobot", "URSettings", "dashboard_query", "fault_from_bits",
@@ -89,6 +89,7 @@ class URRobot(Robot):
         self._clock = ClockWatch()
         self._freedrive = False
         self._program_lost = False  # a move was abandoned because the control script stopped
+        self._reachable_pose: list | None = None  # the last pose the controller called reachable
 
     # -- connection --------------------------------------------------------------------------
     def connect(self) -> None:
@@ -328,8 +329,10 @@ class URRobot(Robot):
         try:
             ok = ctl.moveL(pose, float(speed), float(acceleration), True)
         except RuntimeError as exc:
+            self._note_program_lost(ctl, pose)
             self._raise_after_failed_move(str(exc).strip())
         if not ok:
+            self._note_program_lost(ctl, pose)
             self._raise_after_failed_move("moveL returned False")
         try:
             self._wait_for_move(np.asarray(T_base_tcp, dtype=float), float(speed), float(acceleration))
@@ -353,7 +356,7 @@ class URRobot(Robot):
         angle = float(tf.rotation_angle(T[:3, :3] @ start[:3, :3].T))  # UR reads v and a as rad/s, rad/s^2 for turns
         expected = max(dist, angle) / speed + 2.0 * speed / acceleration
         deadline = time.monotonic() + 2.0 * expected + self.settings.move_timeout_margin_s
-        watch = _MoveWatch(self._ctl)
+        watch = MoveWatch(self._ctl)
         while True:
             s = self.state()
             if s.fault is not None:
@@ -394,6 +397,18 @@ class URRobot(Robot):
                              f"restarted ({why}). Check the teach pendant (remote control, popups), then "
                              "reconnect.")
 
+    def _note_program_lost(self, ctl, pose: list) -> None:
+        """A failed moveL ends the control script both when the controller refuses the pose (its
+        runtime error) and when the pendant's stop came between the upload check and the command.
+        When the controller has just called this very pose reachable (:meth:`reachable`, which the
+        session asks before each move), it is the stop: the ``program_stopped`` fault (a pause),
+        not a refused pose (skipped)."""
+        try:
+            if self._reachable_pose == pose and not ctl.isProgramRunning():
+                self._program_lost = True
+        except RuntimeError:
+            pass
+
     def _raise_after_failed_move(self, why: str):
         # The safety words may take a packet or two to arrive after the stop.
         deadline = time.monotonic() + 0.2
@@ -421,7 +436,9 @@ class URRobot(Robot):
             return None
         self._ensure_program()
         try:
-            return bool(self._ctl.isPoseWithinSafetyLimits(pose))
+            ok = bool(self._ctl.isPoseWithinSafetyLimits(pose))
+            self._reachable_pose = pose if ok else None
+            return ok
         except RuntimeError as exc:
             raise RobotFault(f"could not ask the UR controller at {self.host} whether a pose is reachable "
                              f"({str(exc).strip()}); check the connection and the teach pendant, then "
@@ -469,28 +486,3 @@ class URRobot(Robot):
         if self._ctl is not None:
             self._ensure_program()
 
-
-class _MoveWatch:
-    """Whether the controller gave up an asynchronous move: the control script stopped, or its
-    progress word (``getAsyncOperationProgressEx``) says the operation ended while the arm is
-    still and not at the target (seen twice 50 ms apart, so a package in flight cannot fool it)."""
-
-    def __init__(self, ctl):
-        self.ctl = ctl
-        self._since: float | None = None
-
-    def abandoned(self, moving: bool) -> str:
-        ctl = self.ctl
-        if ctl is None or not hasattr(ctl, "getAsyncOperationProgressEx"):
-            return ""
-        if not ctl.isProgramRunning():
-            why = "the control program stopped"
-        elif not moving and not ctl.getAsyncOperationProgressEx().isAsyncOperationRunning():
-            why = "the move operation ended"
-        else:
-            self._since = None
-            return ""
-        now = time.monotonic()
-        if self._since is None:
-            self._since = now
-        return why if now - self._since >= 0.05 else ""

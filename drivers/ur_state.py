@@ -1,8 +1,11 @@
 """Reading a UR controller's state: its TCP pose format (checked both ways) and the staleness of
 its stream. ``ur_rtde``'s getters keep returning the last cached packet after a drop, so the
-driver watches the controller clock against the host clock (:class:`ClockWatch`)."""
+driver watches the controller clock against the host clock (:class:`ClockWatch`); whether the
+controller gave up an asynchronous move (:class:`MoveWatch`)."""
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 from hybrid_handeye import transforms as tf
@@ -54,3 +57,29 @@ class ClockWatch:
             self._baseline = min(offset, self._baseline + 1e-4 * max(0.0, now - self._prev_now))
         self._prev_ts, self._prev_now = ts, now
         return offset - self._baseline
+
+
+class MoveWatch:
+    """Whether the controller gave up an asynchronous move: the control script stopped, or its
+    progress word (``getAsyncOperationProgressEx``) says the operation ended while the arm is
+    still and not at the target (seen twice 50 ms apart, so a package in flight cannot fool it)."""
+
+    def __init__(self, ctl):
+        self.ctl = ctl
+        self._since: float | None = None
+
+    def abandoned(self, moving: bool) -> str:
+        ctl = self.ctl
+        if ctl is None or not hasattr(ctl, "getAsyncOperationProgressEx"):
+            return ""
+        if not ctl.isProgramRunning():
+            why = "the control program stopped"
+        elif not moving and not ctl.getAsyncOperationProgressEx().isAsyncOperationRunning():
+            why = "the move operation ended"
+        else:
+            self._since = None
+            return ""
+        now = time.monotonic()
+        if self._since is None:
+            self._since = now
+        return why if now - self._since >= 0.05 else ""

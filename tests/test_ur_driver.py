@@ -231,6 +231,38 @@ def test_a_move_that_is_interrupted_or_never_ends_is_stopped(controller, monkeyp
         assert log.names()[-2:] == ["moveL", "stopL"]
 
 
+def test_a_script_stopped_under_the_move_command_is_a_stopped_program_not_a_refused_pose(controller, monkeypatch):
+    """The pendant's stop between the driver's upload check and moveL: ur_rtde's moveL returns
+    False ("RTDE control script is not running!"). That is the ``program_stopped`` fault (the
+    session pauses, the script is uploaded again and the move made), not a pose the controller
+    refused (which the session skips)."""
+    log = ControlLog()
+    use_fake_control(monkeypatch, log)
+    target = pose_to_matrix([POSE[0] + 0.01] + POSE[1:])
+
+    def stopped_under_it(pose, speed, acceleration):
+        log.program_running = False
+        log.move_result = False
+
+    with URRobot(_cfg(controller), control=True) as robot:
+        log.on_move = stopped_under_it
+        assert robot.reachable(target)  # as the session asks before each move
+        with pytest.raises(RobotFault, match="stopped mid-move") as err:
+            robot.move_to(target, 0.5, 1.0)
+        assert "did not complete the move" not in str(err.value)
+        assert robot.state().fault == "program_stopped"
+        robot.clear_fault()  # what the session does once the operator confirms: upload it again
+        assert log.names()[-1] == "reuploadScript" and robot.state().fault is None
+        # a pose the controller was not asked about (or called unreachable) that fails and ends the
+        # script is the controller's refusal (its runtime error), skipped by the session
+        log.on_move = stopped_under_it
+        other = pose_to_matrix([POSE[0] + 0.02] + POSE[1:])
+        log.move_result = True
+        with pytest.raises(RobotFault, match="did not complete the move"):
+            robot.move_to(other, 0.5, 1.0)
+        assert robot.state().fault is None
+
+
 def test_reachable_asks_the_controllers_safety_limits_and_is_unknown_read_only(controller, monkeypatch):
     log = ControlLog()
     use_fake_control(monkeypatch, log)
