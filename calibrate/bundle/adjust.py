@@ -267,7 +267,7 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
             inflation[n] = f
             if any(b["factor"] > 1 for b in f.values()):
                 cams_cov[n] = inflate(visible[n], f) + (model_cov[n] - visible[n])
-                warnings.append(inflation_warning(n, model_cov[n], f, j["units"], j["by"]))
+                warnings.append(inflation_warning(n, model_cov[n], f, j["units"], j["by"], visible[n]))
     board_cov = {k[1]: v for k, v in cov.items() if k[0] == "board"}
     isig = {n: {"fx": s[0], "fy": s[1], "cx": s[2], "cy": s[3], "dist": list(s[4:])}
             for (kind, n), s in cov.items() if kind == "intr"}

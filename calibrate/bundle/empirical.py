@@ -123,13 +123,24 @@ def inflate(cov: np.ndarray, factors: dict) -> np.ndarray:
     return cov * np.outer(d, d)
 
 
-def inflation_warning(name: str, model: np.ndarray, factors: dict, units: int, by: str) -> str:
-    """The warning for a camera whose covariance was inflated (``model``: the model's 6x6)."""
-    m_mm = float(np.sqrt(max(np.trace(model[:3, :3]), 0.0)) * 1e3)
-    m_deg = float(np.degrees(np.sqrt(max(np.trace(model[3:, 3:]), 0.0))))
+def inflation_warning(name: str, model: np.ndarray, factors: dict, units: int, by: str,
+                      visible: np.ndarray | None = None) -> str:
+    """The warning for a camera whose covariance was inflated (``model``: the model's 6x6;
+    ``visible``: the part of it a jackknife can see, when the arm's kinematic share is left out)."""
+    def sig(c):
+        return (float(np.sqrt(max(np.trace(c[:3, :3]), 0.0)) * 1e3),
+                float(np.degrees(np.sqrt(max(np.trace(c[3:, 3:]), 0.0)))))
+
+    m_mm, m_deg = sig(model)
     what = ", ".join(f"{k} x{np.sqrt(f['factor']):.2f}" for k, f in factors.items() if f["factor"] > 1)
+    if visible is None or np.allclose(visible, model):
+        than = f"the model's ({m_mm:.3f} mm, {m_deg:.4f} deg"
+    else:
+        v_mm, v_deg = sig(visible)
+        than = (f"the part of the model's a jackknife can see ({v_mm:.3f} mm, {v_deg:.4f} deg; the model's "
+                f"whole 1-sigma {m_mm:.3f} mm, {m_deg:.4f} deg also holds the arm's kinematic share, kept as is")
     return (f"camera '{name}': the reported 1-sigma is inflated ({what}) to the jackknife's over {units} {by}, "
-            f"which is significantly larger than the model's ({m_mm:.3f} mm, {m_deg:.4f} deg; a chi-square test "
+            f"which is significantly larger than {than}; a chi-square test "
             f"at {ALPHA:g} false alarms): the data scatter more than independent per-sample errors explain, "
             "most likely the arm's pose-dependent (correlated) error, else wrong intrinsics or a board that "
             "moved; the model's 1-sigma is kept as sigma_model.")
