@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 import tempfile
 import threading
 import time
@@ -38,6 +39,9 @@ from hybrid_handeye.acquire.live.server import LiveServer
 from hybrid_handeye.acquire.live.state import LiveState
 from hybrid_handeye.acquire.session import run_session
 from hybrid_handeye.recordings.rig import parse_rig
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.support.foxglove_client import FoxgloveClient  # noqa: E402
 
 
 class PagePoller(threading.Thread):
@@ -61,34 +65,6 @@ class PagePoller(threading.Thread):
             time.sleep(0.2)  # the page's MIN_MS
 
 
-class FoxgloveSubscriber(threading.Thread):
-    def __init__(self, url: str):
-        super().__init__(daemon=True)
-        from websockets.sync.client import connect
-
-        self.ws = connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=10, max_size=2**26).__enter__()
-        self.bytes = 0
-
-    def run(self):
-        from websockets.exceptions import ConnectionClosed
-
-        try:
-            while True:
-                try:
-                    raw = self.ws.recv(timeout=1.0)
-                except TimeoutError:
-                    continue
-                if isinstance(raw, str):
-                    msg = json.loads(raw)
-                    if msg["op"] == "advertise":
-                        subs = [{"id": ch["id"], "channelId": ch["id"]} for ch in msg["channels"]]
-                        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-                else:
-                    self.bytes += len(raw)
-        except ConnectionClosed:
-            pass
-
-
 def session_time(groups: int, moves: int, with_view: bool, seed: int) -> tuple[float, float, list[float]]:
     """(wall s, process CPU s, image lags) of one simulated session."""
     rig = parse_rig(demo_rig(seed, groups, moves))
@@ -99,7 +75,7 @@ def session_time(groups: int, moves: int, with_view: bool, seed: int) -> tuple[f
         return time.perf_counter() - t0, time.process_time() - c0, []
     state = LiveState()
     server, stream = LiveServer(state, 0), FoxgloveStream(0)
-    poller, sub = PagePoller(server.url), FoxgloveSubscriber(stream.url)
+    poller, sub = PagePoller(server.url), FoxgloveClient(stream.url, keep_messages=False)
     poller.start()
     sub.start()
     try:
@@ -127,7 +103,7 @@ def memory(n: int = 500) -> dict[int, float]:
     rig = parse_rig(demo_rig(0, 1, 3))
     state = LiveState()
     server, stream = LiveServer(state, 0), FoxgloveStream(0)
-    poller, sub = PagePoller(server.url), FoxgloveSubscriber(stream.url)
+    poller, sub = PagePoller(server.url), FoxgloveClient(stream.url, keep_messages=False)
     poller.start()
     sub.start()
     obs = Observers([state, stream])

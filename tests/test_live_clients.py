@@ -34,6 +34,8 @@ from hybrid_handeye.recordings import schemas
 from hybrid_handeye.recordings.reader import open_recording
 from hybrid_handeye.recordings.rig import parse_rig
 
+from tests.support.foxglove_client import FoxgloveClient
+
 SESSION_TIMEOUT_S = 240
 GROUPS, MOVES = 2, 3
 
@@ -112,55 +114,6 @@ class Chromium:
         self.proc.wait(timeout=10)
 
 
-class FoxgloveClient(threading.Thread):
-    """Subscribes to every advertised channel and keeps what arrives: {topic: [(log_time, msg)]}."""
-
-    def __init__(self, url: str):
-        super().__init__(daemon=True)
-        from websockets.sync.client import connect
-
-        self.ws = contextlib.ExitStack().enter_context(
-            connect(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=10,
-                    max_size=64 * 2**20))
-        self.channels: dict[int, dict] = {}
-        self.subs: dict[int, int] = {}
-        self.messages: dict[str, list] = {}
-        self.subscribed = threading.Event()
-        self.error: Exception | None = None
-
-    def run(self):
-        from websockets.exceptions import ConnectionClosed
-
-        deadline = time.monotonic() + SESSION_TIMEOUT_S + 60
-        try:
-            while time.monotonic() < deadline:
-                try:
-                    raw = self.ws.recv(timeout=1.0)
-                except TimeoutError:
-                    continue
-                if isinstance(raw, str):
-                    msg = json.loads(raw)
-                    if msg["op"] == "advertise":
-                        new = []
-                        for ch in msg["channels"]:
-                            self.channels[ch["id"]] = ch
-                            sub = len(self.subs) + 1
-                            self.subs[sub] = ch["id"]
-                            new.append({"id": sub, "channelId": ch["id"]})
-                        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
-                        if any(c["topic"].endswith("/image") for c in self.channels.values()):
-                            self.subscribed.set()
-                elif raw[0] == 1:  # message data: opcode, subscription id, log time, payload
-                    sub = int.from_bytes(raw[1:5], "little")
-                    t = int.from_bytes(raw[5:13], "little")
-                    topic = self.channels[self.subs[sub]]["topic"]
-                    self.messages.setdefault(topic, []).append((t, json.loads(raw[13:])))
-        except ConnectionClosed:
-            pass
-        except Exception as exc:  # handed to the test
-            self.error = exc
-
-
 @pytest.fixture(scope="module")
 def live_run():
     """One simulated session with the page and the Foxglove stream running, watched by Chromium
@@ -181,7 +134,7 @@ def live_run():
     except Exception as exc:
         out["browser_error"] = str(exc)
         browser = None
-    client = FoxgloveClient(stream.url)
+    client = FoxgloveClient(stream.url, run_for_s=SESSION_TIMEOUT_S + 60)
     client.start()
     result: dict = {}
     # the stream advertises its channels when the session starts; a viewer that subscribes later
