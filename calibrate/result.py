@@ -19,6 +19,13 @@ from hybrid_handeye.recordings.model import plain
 from hybrid_handeye.recordings.rig import yaml_problem
 
 
+def sigma_of_covariance(cov: np.ndarray) -> dict[str, float]:
+    """The scalar 1-sigmas of a pose's 6x6 covariance over ``[dt, dphi]`` (metres, radians):
+    ``{"translation_mm", "rotation_deg"}``, the square roots of the traces of the two 3x3 blocks."""
+    return {"translation_mm": float(np.sqrt(max(np.trace(cov[:3, :3]), 0.0)) * 1e3),
+            "rotation_deg": float(np.degrees(np.sqrt(max(np.trace(cov[3:, 3:]), 0.0))))}
+
+
 @dataclass
 class CameraResult:
     name: str
@@ -40,8 +47,8 @@ class CameraResult:
         """Store a 6x6 covariance (``[dt, dphi]`` order, see ``covariance``) and the scalar sigmas."""
         cov = np.asarray(cov, dtype=float)
         self.covariance = cov
-        self.sigma_translation_mm = float(np.sqrt(max(np.trace(cov[:3, :3]), 0.0)) * 1e3)
-        self.sigma_rotation_deg = float(np.degrees(np.sqrt(max(np.trace(cov[3:, 3:]), 0.0))))
+        s = sigma_of_covariance(cov)
+        self.sigma_translation_mm, self.sigma_rotation_deg = s["translation_mm"], s["rotation_deg"]
 
 
 @dataclass

@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle.problem import Problem
+from hybrid_handeye.calibrate.result import sigma_of_covariance
 from scipy.stats import chi2
 
 MAX_UNITS = 8  # jackknife units (groups or sample blocks)
@@ -93,9 +94,7 @@ def jackknife(dataset, prob: Problem, active, P_all, keep, max_iterations: int =
 
 def empirical_sigma(jk: dict) -> dict:
     """Per camera of a :func:`jackknife`: ``{translation_mm, rotation_deg, units, by}``."""
-    return {n: {"translation_mm": float(np.sqrt(np.trace(j["cov"][:3, :3])) * 1e3),
-                "rotation_deg": float(np.degrees(np.sqrt(np.trace(j["cov"][3:, 3:])))),
-                "units": j["units"], "by": j["by"]} for n, j in jk.items()}
+    return {n: {**sigma_of_covariance(j["cov"]), "units": j["units"], "by": j["by"]} for n, j in jk.items()}
 
 
 def inflation_factors(J: np.ndarray, S: np.ndarray, K: int) -> dict:
@@ -128,8 +127,8 @@ def inflation_warning(name: str, model: np.ndarray, factors: dict, units: int, b
     """The warning for a camera whose covariance was inflated (``model``: the model's 6x6;
     ``visible``: the part of it a jackknife can see, when the arm's kinematic share is left out)."""
     def sig(c):
-        return (float(np.sqrt(max(np.trace(c[:3, :3]), 0.0)) * 1e3),
-                float(np.degrees(np.sqrt(max(np.trace(c[3:, 3:]), 0.0)))))
+        s = sigma_of_covariance(c)
+        return s["translation_mm"], s["rotation_deg"]
 
     m_mm, m_deg = sig(model)
     what = ", ".join(f"{k} x{np.sqrt(f['factor']):.2f}" for k, f in factors.items() if f["factor"] > 1)
@@ -154,8 +153,8 @@ def disagreement_warnings(emp: dict, model: dict[str, np.ndarray]) -> list[str]:
         c = model.get(n)
         if c is None:
             continue
-        m_mm = float(np.sqrt(max(np.trace(c[:3, :3]), 0.0)) * 1e3)
-        m_deg = float(np.degrees(np.sqrt(max(np.trace(c[3:, 3:]), 0.0))))
+        m = sigma_of_covariance(c)
+        m_mm, m_deg = m["translation_mm"], m["rotation_deg"]
         ratios = [e["translation_mm"] / max(m_mm, 1e-12), e["rotation_deg"] / max(m_deg, 1e-12)]
         hi, lo = max(ratios), min(ratios)
         if hi <= DISAGREE and lo >= 1 / DISAGREE:

@@ -52,6 +52,7 @@ from hybrid_handeye import kinematics
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle.robot import ArmPoseTerms, _log_so3_batch
 from hybrid_handeye.calibrate.errors import CalibrationInputError
+from hybrid_handeye.calibrate.result import sigma_of_covariance
 from hybrid_handeye.settings import SettingsError, parse_section, setting
 
 KINEMATICS_MODES = ("auto", "estimate", "consider", "off")
@@ -266,11 +267,6 @@ def _camera_shares(prob, B: np.ndarray, C: np.ndarray) -> dict[str, np.ndarray]:
     return {n: B[o:o + 6] @ C @ B[o:o + 6].T for n, o in prob.cam_off.items()}
 
 
-def _sigma(cov: np.ndarray) -> dict:
-    return {"translation_mm": float(np.sqrt(max(np.trace(cov[:3, :3]), 0.0)) * 1e3),
-            "rotation_deg": float(np.degrees(np.sqrt(max(np.trace(cov[3:, 3:]), 0.0))))}
-
-
 def supports_estimation(prob) -> tuple[bool, str]:
     """``(estimate, why)`` for ``auto``, at a solve with ``delta`` held at 0: estimate when the arm
     made at least :data:`MIN_SAMPLES` poses and the correction's posterior would shrink the
@@ -280,8 +276,10 @@ def supports_estimation(prob) -> tuple[bool, str]:
     B, info, P = prob.kin_uncertainty(prob._final[0])
     post = np.linalg.inv(info + np.diag(1.0 / prob.kin.sigma ** 2))
     before, after = _camera_shares(prob, B, P), _camera_shares(prob, B, post)
-    ratios = {n: _sigma(after[n])["translation_mm"] / max(_sigma(before[n])["translation_mm"], 1e-12)
-              for n in before}
+    def mm(c):
+        return sigma_of_covariance(c)["translation_mm"]
+
+    ratios = {n: mm(after[n]) / max(mm(before[n]), 1e-12) for n in before}
     best = min(ratios.values()) if ratios else 1.0
     n_dir = int(np.sum(np.linalg.eigvalsh(np.sqrt(P) @ info @ np.sqrt(P)) >= 1.0))
     S = len(prob.tcp_samples)
@@ -303,7 +301,7 @@ def kinematic_summary(prob, mode: str, why: str) -> tuple[dict[str, np.ndarray],
     seen = _camera_shares(prob, B, C @ info @ C) if prob.kin_estimate else {n: 0.0 * c for n, c in shares.items()}
     out = {"model": prob.kin.model, "mode": mode, "applied": bool(prob.kin_estimate), "why": why,
            "prior_sigma": {NAMES[k]: _unit(k, s) for k, s in zip(prob.kin.index, prob.kin.sigma)},
-           "sigma_share": {n: _sigma(c) for n, c in shares.items()}}
+           "sigma_share": {n: sigma_of_covariance(c) for n, c in shares.items()}}
     if prob.kin_estimate:
         d, sd = prob.state.kin, np.sqrt(np.diag(C))
         out["correction"] = {NAMES[k]: {"value": _unit(k, v), "sigma": _unit(k, s)}

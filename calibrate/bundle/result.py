@@ -65,7 +65,7 @@ class BundleResult:
         return project_points(self.T_cam_board(view), board_points[view.corner_ids], intr.K, intr.dist)
 
     def to_calibration_result(self, dataset, method: str = "bundle"):
-        from hybrid_handeye.calibrate.result import CalibrationResult, CameraResult
+        from hybrid_handeye.calibrate.result import CalibrationResult, CameraResult, sigma_of_covariance
 
         cams = {}
         for name, T in self.cameras.items():
@@ -84,8 +84,7 @@ class BundleResult:
                 c.extra["sigma_empirical"] = dict(self.empirical_sigma[name])
             if name in self.sigma_inflation:
                 m = self.model_covariance[name]
-                c.extra["sigma_model"] = {"translation_mm": float(np.sqrt(max(np.trace(m[:3, :3]), 0.0)) * 1e3),
-                                          "rotation_deg": float(np.degrees(np.sqrt(max(np.trace(m[3:, 3:]), 0.0))))}
+                c.extra["sigma_model"] = sigma_of_covariance(m)
                 c.extra["sigma_inflation"] = {b: {k: float(v) for k, v in f.items()}
                                               for b, f in self.sigma_inflation[name].items()}
             if name in self.kinematics.get("sigma_share", {}):

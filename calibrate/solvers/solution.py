@@ -33,9 +33,10 @@ class PoseSolution:
         if self.covariance is None:
             return None
         k = 0 if which == "X" else 6
-        c = self.covariance[k:k + 6, k:k + 6]
-        return float(np.degrees(np.sqrt(max(np.trace(c[3:, 3:]), 0.0)))), \
-            float(np.sqrt(max(np.trace(c[:3, :3]), 0.0)) * 1e3)
+        from hybrid_handeye.calibrate.result import sigma_of_covariance
+
+        s = sigma_of_covariance(self.covariance[k:k + 6, k:k + 6])
+        return s["rotation_deg"], s["translation_mm"]
 
 
 def loop_errors(data, X: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
