@@ -72,6 +72,7 @@ ARRIVED_M = 1e-3  # a move is done when the arm is still within this of the targ
 ARRIVED_RAD = np.radians(0.25)  # ... and this angle
 PROGRAM_START_S = 5.0  # an uploaded control script must be running within this (ur_rtde's own bound)
 
+REACHABLE_KEPT = 1024  # poses the driver remembers the controller called reachable
 
 class URRobot(Robot):
     """A UR arm over RTDE. ``cfg`` is the rig file's ``robot`` mapping or a :class:`URSettings`;
@@ -89,7 +90,7 @@ class URRobot(Robot):
         self._clock = ClockWatch()
         self._freedrive = False
         self._program_lost = False  # a move was abandoned because the control script stopped
-        self._reachable_pose: list | None = None  # the last pose the controller called reachable
+        self._reachable: set[tuple] = set()  # poses the controller called reachable (bounded)
 
     # -- connection --------------------------------------------------------------------------
     def connect(self) -> None:
@@ -400,11 +401,11 @@ class URRobot(Robot):
     def _note_program_lost(self, ctl, pose: list) -> None:
         """A failed moveL ends the control script both when the controller refuses the pose (its
         runtime error) and when the pendant's stop came between the upload check and the command.
-        When the controller has just called this very pose reachable (:meth:`reachable`, which the
-        session asks before each move), it is the stop: the ``program_stopped`` fault (a pause),
-        not a refused pose (skipped)."""
+        When the controller has called this very pose reachable (:meth:`reachable`, which the
+        session asks of each planned pose), it is the stop: the ``program_stopped`` fault (a
+        pause), not a refused pose (skipped)."""
         try:
-            if self._reachable_pose == pose and not ctl.isProgramRunning():
+            if tuple(pose) in self._reachable and not ctl.isProgramRunning():
                 self._program_lost = True
         except RuntimeError:
             pass
@@ -437,7 +438,10 @@ class URRobot(Robot):
         self._ensure_program()
         try:
             ok = bool(self._ctl.isPoseWithinSafetyLimits(pose))
-            self._reachable_pose = pose if ok else None
+            if ok:
+                if len(self._reachable) >= REACHABLE_KEPT:
+                    self._reachable.clear()
+                self._reachable.add(tuple(pose))
             return ok
         except RuntimeError as exc:
             raise RobotFault(f"could not ask the UR controller at {self.host} whether a pose is reachable "

@@ -246,7 +246,8 @@ def test_a_script_stopped_under_the_move_command_is_a_stopped_program_not_a_refu
 
     with URRobot(_cfg(controller), control=True) as robot:
         log.on_move = stopped_under_it
-        assert robot.reachable(target)  # as the session asks before each move
+        # as the session asks of each planned pose, before it moves to the first of them
+        assert robot.reachable(target) and robot.reachable(pose_to_matrix([POSE[0] + 0.03] + POSE[1:]))
         with pytest.raises(RobotFault, match="stopped mid-move") as err:
             robot.move_to(target, 0.5, 1.0)
         assert "did not complete the move" not in str(err.value)
