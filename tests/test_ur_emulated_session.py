@@ -71,7 +71,7 @@ def _targets(sp) -> list[tuple[bool, np.ndarray, float, float]]:
 # from the pendant the tool uploads the control script again; a dropped link it reconnects.
 FAULTS = (
     (2, "fault protective_stop", (), r"protective stop"),
-    (4, "script_stop", (), r"control program stopped"),
+    (4, "script_stop", (), r"control program (was )?stopped"),  # seen mid-move, or as the move was sent
     (6, "fault emergency_stop", ("clear", "power on", "power release"), r"emergency stop"),
     (8, "power off", ("power on", "power release"), r"power off|control program stopped"),
     (10, "drop", (), r"lost the (RTDE|control) connection|stopped sending fresh data"),
