@@ -411,13 +411,14 @@ class URRobot(Robot):
             pass
 
     def _raise_after_failed_move(self, why: str):
-        # The safety words may take a packet or two to arrive after the stop.
+        # The safety words may take a packet or two to arrive after the stop; a stopped program
+        # alone (an emergency stop ends it too) is the answer only when no safety fault follows.
         deadline = time.monotonic() + 0.2
         fault = None
         while time.monotonic() < deadline:
             s = self.state()
             fault = s.fault
-            if fault:
+            if fault and fault != "program_stopped":
                 break
             time.sleep(0.01)
         if fault:
