@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from hybrid_handeye.calibrate import bag_options
+
 METHOD_NAMES = ("auto", "closed-form", "paper", "two-step")  # calibrate.solvers.METHODS (kept import-free)
 
 
@@ -70,6 +72,7 @@ def add_arguments(parser) -> None:
                      help="skip the empirical 1-sigma (a jackknife of the solve) reported beside the model's")
     img.add_argument("--outlier-factor", type=float, default=None, metavar="F",
                      help="flag views whose RMS exceeds F times the median view RMS (default 3)")
+    bag_options.add_arguments(parser)  # ROS 2 bags as INPUT (docs/ROS2.md)
 
 
 def run(args) -> int:

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from hybrid_handeye.calibrate.bag_options import BagOptions
 from hybrid_handeye.calibrate.errors import CalibrationInputError
 from hybrid_handeye.calibrate.samples_csv import read_samples_csv
 from hybrid_handeye.recordings.rig import (
@@ -41,6 +42,7 @@ class LoadOptions:
     use_recorded_detections: bool = False
     use_rejected_views: bool = False
     min_corners: int = 4  # PnP needs four corners
+    bag: BagOptions = field(default_factory=BagOptions)  # how a ROS 2 bag is read (calibrate.bag_dataset)
 
 
 @dataclass
@@ -98,10 +100,16 @@ class NoSamplesError(CalibrationInputError):
 def load_dataset(path: str | Path, options: LoadOptions | None = None, progress=None) -> Dataset:
     """Observations from ``path``: an ``.mcap`` recording or a capture folder (``progress``: a
     calibrate.progress.Progress shown the board detection per view, or None)."""
+    from hybrid_handeye.recordings.rosbag import bag_file
+
     path = Path(path)
     if not path.exists():
         raise CalibrationInputError(f"input {path} does not exist. Give an .mcap recording made by "
                                     "'handeye acquire' or a capture folder (rig.yaml, samples.csv, images/).")
+    if bag_file(path) is not None:  # a ROS 2 bag (docs/ROS2.md)
+        from hybrid_handeye.calibrate.bag_dataset import load_bag
+
+        return load_bag(path, options, progress)
     if path.is_dir():
         return load_capture_folder(path, options, progress)
     if path.suffix.lower() == ".mcap":

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from hybrid_handeye.calibrate.bag_options import BagOptions
 from hybrid_handeye.calibrate.bundle import BundleOptions
 from hybrid_handeye.calibrate.dataset import LoadOptions
 from hybrid_handeye.calibrate.errors import CalibrationInputError
@@ -40,6 +41,7 @@ class SolveOptions:
             return {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
 
         load = LoadOptions(detector_params=parse_detector_params(getattr(args, "detector_param", None)),
+                           bag=BagOptions.from_args(args),
                            **given("workers", "use_recorded_detections", "use_rejected_views", "min_corners"))
         bundle = BundleOptions(**given("board_mount", "refine_intrinsics", "loss", "loss_scale_px", "outlier_factor",
                                        "kinematics"),

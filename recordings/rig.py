@@ -20,6 +20,7 @@ from hybrid_handeye import intrinsics
 from hybrid_handeye.board_geometry import BoardSpec, parse_board
 from hybrid_handeye.intrinsics import CameraIntrinsics
 from hybrid_handeye.recordings.errors import RigFileError
+from hybrid_handeye.settings import parse_section, setting
 
 MOUNTS = ("wrist", "fixed")
 
@@ -152,4 +153,59 @@ def _parse_camera(name: str, c, where: str) -> CameraSpec:
     return CameraSpec(name=name, mount=mount, driver=driver, intrinsics=intr, true_pose=true_pose, raw=c)
 
 
-__all__ = ["BoardSpec", "CameraIntrinsics", "CameraSpec", "Rig", "load_rig", "parse_intrinsics", "parse_rig"]
+# ---------------------------------------------------------------------------------------------- bag rigs
+@dataclass(frozen=True)
+class BagCamera:
+    """A ``cameras.<name>`` entry of a rig file given with a ROS 2 bag: which image topic is the
+    camera and, where the bag's TF tree does not tell, how it is mounted."""
+
+    topic: str = setting(help="the camera's image topic, e.g. /wrist/image_raw")
+    mount: str | None = setting(None, choices=MOUNTS)
+    camera_info: str | None = setting(None, help="its CameraInfo topic (default: beside the image topic)")
+    intrinsics: dict | None = None  # {size, K, dist}: instead of the bag's CameraInfo
+
+
+@dataclass(frozen=True)
+class BagRig:
+    """A rig file for a ROS 2 bag: the board (required; a bag cannot know it), the cameras
+    (optional: topic, mount) and the robot section (model, kinematic accuracy) as given."""
+
+    board: BoardSpec
+    cameras: dict[str, BagCamera]
+    intrinsics: dict[str, CameraIntrinsics]
+    robot: dict
+    path: Path | None = None
+
+
+def load_bag_rig(path: str | Path) -> BagRig:
+    """The rig file given with a bag (``board`` alone is enough); raises RigFileError."""
+    path = Path(path)
+    if not path.is_file():
+        raise RigFileError(f"rig file {path} does not exist. A bag needs a rig file with at least the board "
+                           "(board: {type: charuco, squares: [7, 5], square_length_m: 0.04, ...}).")
+    where = f"rig file {path}"
+    try:
+        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        problem = yaml_problem(exc) if isinstance(exc, yaml.YAMLError) else str(exc)
+        raise RigFileError(f"{where} is not valid YAML ({problem}). Fix the syntax and retry.") from None
+    if not isinstance(raw, dict):
+        raise RigFileError(f"{where} must be a YAML mapping with a 'board' section.")
+    board = parse_board(raw.get("board"), where, RigFileError)
+    cams_raw = raw.get("cameras") or {}
+    if not isinstance(cams_raw, dict):
+        raise RigFileError(f"{where}: 'cameras' must map camera names to {{topic, mount}}.")
+    cameras, intr = {}, {}
+    for name, c in cams_raw.items():
+        cam = parse_section(BagCamera, c, where, error=RigFileError, prefix=f"cameras.{name}.")
+        cameras[str(name)] = cam
+        if cam.intrinsics is not None:
+            intr[str(name)] = parse_intrinsics(cam.intrinsics, f"{where}: camera '{name}'")
+    robot = raw.get("robot") or {}
+    if not isinstance(robot, dict):
+        raise RigFileError(f"{where}: 'robot' must be a mapping such as {{model: UR5e}}.")
+    return BagRig(board=board, cameras=cameras, intrinsics=intr, robot=robot, path=path)
+
+
+__all__ = ["BagCamera", "BagRig", "BoardSpec", "CameraIntrinsics", "CameraSpec", "Rig", "load_bag_rig", "load_rig",
+           "parse_intrinsics", "parse_rig"]
