@@ -190,7 +190,7 @@ _SMALL = {TF_MESSAGE, CAMERA_INFO, JOINT_STATE, POSE_STAMPED}
 
 def _messages(reader, decoders: dict | None = None, **query) -> Iterator:
     """(schema, channel, message, decoded or None) for every message (``query``: the reader's
-    topics / start_time / end_time); image data is decoded (a copy of its bytes), not its pixels."""
+    topics, starting_at, ending_before); image data is decoded (a copy of its bytes), not its pixels."""
     from mcap.exceptions import McapError
     from mcap_ros2.decoder import DecoderFactory
 
@@ -307,7 +307,8 @@ def read_images(path, wanted: list[tuple[str, int]]) -> Iterator[tuple[str, int,
         if isinstance(reader, SeekingReader):
             decoders: dict = {}
             for topic, t in wanted:
-                for schema, _, _, msg in _messages(reader, decoders, topics=[topic], start_time=t, end_time=t + 1):
+                one = {"topics": [topic], "starting_at": t, "ending_before": t + 1}
+                for schema, _, _, msg in _messages(reader, decoders, **one):
                     if msg is not None:
                         yield topic, t, msg, schema.name
                         break

@@ -72,7 +72,7 @@ def write_bag(out_dir: Path, recording, plan: BagPlan | None = None) -> Path:
     cycle = plan.move_s + plan.still_s
     dt = 1.0 / plan.tf_hz
     for k, smp in enumerate(samples):
-        prev = samples[k - 1] if k else smp
+        prev = samples[k - 1]  # the first move comes from the last pose
         start = T0_NS + int(k * cycle * 1e9)
         for t in np.arange(0.0, cycle, dt):
             u = min(t / plan.move_s, 1.0)
