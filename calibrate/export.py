@@ -296,4 +296,7 @@ def write_exports(result: CalibrationResult, out_dir: str | Path,
         p.write_text(text, encoding="utf-8")
         paths[name] = p
     paths["ros2_static_tf.sh"].chmod(0o755)
+    from hybrid_handeye.calibrate.export_ros2 import write_ros2_exports
+
+    paths.update(write_ros2_exports(result, out))  # the UR description's kinematics, where estimated
     return paths

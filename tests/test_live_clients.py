@@ -28,6 +28,7 @@ from hybrid_handeye.acquire.live.foxglove_stream import FoxgloveStream
 from hybrid_handeye.acquire.live.observer import Observers
 from hybrid_handeye.acquire.live.server import LiveServer
 from hybrid_handeye.acquire.live.state import LiveState
+from hybrid_handeye.acquire.live.subprotocols import PROTOCOLS
 from hybrid_handeye.acquire.session import run_session
 from hybrid_handeye.recordings import foxglove as fx
 from hybrid_handeye.recordings import schemas
@@ -400,13 +401,17 @@ def test_foxglove_stream_decodes(live_run):
     assert any(m["child_frame_id"] == "fixed_board" for m in tfs)
 
 
-def test_a_viewer_connected_before_the_session_gets_every_camera_channel():
+@pytest.mark.parametrize("protocol", PROTOCOLS)
+def test_a_viewer_connected_before_the_session_gets_every_camera_channel(protocol):
     """The stream makes its camera channels before its server starts: a viewer that connects
     first is advertised all of them at once and subscribes to channels the server already knows
-    (a channel made while a viewer is connected races the SDK and may refuse its subscription)."""
+    (a channel made while a viewer is connected races the SDK and may refuse its subscription).
+    A viewer offering only one of the protocol's names (the SDK's, or the older one Lichtblick
+    before 1.22.1 and @foxglove/ws-protocol clients offer) is answered in that name."""
     stream = FoxgloveStream(0, cameras=["wrist", "fixed"])
-    client = FoxgloveClient(stream.url, run_for_s=30)
+    client = FoxgloveClient(stream.url, run_for_s=30, subprotocols=(protocol,))
     try:
+        assert client.ws.subprotocol == protocol
         client.start()
         topics = [schemas.camera_topic(c, k) for c in ("wrist", "fixed") for k in ("image", "corners", "calibration")]
         deadline = time.monotonic() + 20
@@ -418,3 +423,15 @@ def test_a_viewer_connected_before_the_session_gets_every_camera_channel():
     finally:
         stream.close(timeout=1)
         client.join(timeout=10)
+
+
+def test_a_client_offering_no_foxglove_protocol_is_refused():
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    stream = FoxgloveStream(0, cameras=["wrist"])
+    try:
+        with pytest.raises(InvalidStatus, match="400"):
+            connect(stream.url, subprotocols=["other.v1"], open_timeout=10)
+    finally:
+        stream.close(timeout=1)

@@ -26,6 +26,7 @@ from collections.abc import Sequence
 import numpy as np
 from hybrid_handeye.acquire.errors import SessionError
 from hybrid_handeye.acquire.live.observer import SessionObserver
+from hybrid_handeye.acquire.live.subprotocols import ProtocolFront
 from hybrid_handeye.recordings import foxglove as fx
 from hybrid_handeye.recordings import schemas
 
@@ -54,12 +55,15 @@ class FoxgloveStream(SessionObserver):
         self._channels: dict[str, object] = {}
         for cam in cameras:
             self._camera_channels(cam)
-        try:
-            self.server = foxglove.start_server(name=name, host=host, port=port, context=self._ctx)
+        try:  # the SDK's server on loopback, behind a front that answers both protocol names
+            self.server = foxglove.start_server(name=name, host="127.0.0.1", port=0, context=self._ctx)
+            self._front = ProtocolFront(host, port, ("127.0.0.1", int(self.server.port)))
         except Exception as exc:
+            if getattr(self, "server", None) is not None:
+                self.server.stop()
             raise SessionError(f"the Foxglove stream cannot listen on {host}:{port} ({exc}). Choose another port "
                                "with --foxglove PORT (0 picks a free one).") from None
-        self.host, self.port = host, int(self.server.port)
+        self.host, self.port = host, self._front.port
         self._cameras: dict[str, dict] = {}
         self._estimate: list[tuple[str, str, np.ndarray]] = []  # (parent, child, T) of the live estimate
         self._queue: deque = deque(maxlen=QUEUE)
@@ -184,4 +188,5 @@ class FoxgloveStream(SessionObserver):
             self._closed = True
             self._wake.notify()
         self._thread.join(timeout)
+        self._front.close()
         self.server.stop()

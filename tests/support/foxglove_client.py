@@ -17,12 +17,13 @@ class FoxgloveClient(threading.Thread):
     until the connection closes or ``run_for_s`` have passed; an unexpected error is kept in
     ``error`` for the caller."""
 
-    def __init__(self, url: str, keep_messages: bool = True, run_for_s: float = 3600.0):
+    def __init__(self, url: str, keep_messages: bool = True, run_for_s: float = 3600.0,
+                 subprotocols: tuple[str, ...] = ("foxglove.sdk.v1", "foxglove.websocket.v1")):
         super().__init__(daemon=True)
         from websockets.sync.client import connect
 
         self.ws = contextlib.ExitStack().enter_context(
-            connect(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=10,
+            connect(url, subprotocols=list(subprotocols), open_timeout=10,
                     max_size=64 * 2**20))
         self.keep_messages = keep_messages
         self.run_for_s = run_for_s
