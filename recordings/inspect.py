@@ -14,7 +14,8 @@ MAX_PROBLEMS = 40
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("recording", metavar="REC.mcap", help="a recording made by `handeye acquire`")
+    parser.add_argument("recording", metavar="REC.mcap",
+                        help="a recording made by `handeye acquire`, or a ROS 2 bag (.mcap or bag folder)")
     parser.add_argument("--all", action="store_true", help="list every problem view and event, not only the "
                                                            f"first {MAX_PROBLEMS}")
 
@@ -22,7 +23,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     from hybrid_handeye.recordings.errors import RecordingError
     from hybrid_handeye.recordings.reader import open_recording
+    from hybrid_handeye.recordings.rosbag import bag_file
 
+    bag = bag_file(args.recording)
+    if bag is not None:  # a ROS 2 bag (docs/ROS2.md)
+        from hybrid_handeye.recordings.bag_summary import summary as bag_summary
+
+        print(bag_summary(bag))
+        return 0
     rec = open_recording(args.recording)
     try:
         text = summary(rec, limit=None if args.all else MAX_PROBLEMS)

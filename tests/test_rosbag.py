@@ -185,3 +185,11 @@ def test_tf_tree_chains_and_interpolates():
 
 def _tq(T):
     return T[:3, 3], tf.quat_from_matrix(T[:3, :3])
+
+
+def test_inspect_summarises_a_bag(tf_bag, capsys):
+    assert main(["inspect", str(tf_bag)]) == 0
+    out = capsys.readouterr().out
+    assert "TF frames    base, base_link, fixed_camera_optical_frame, tool0, wrist_camera_optical_frame" in out
+    assert "kept 20 image(s) of /fixed/image_raw/compressed, 20 image(s) of /wrist/image_raw" in out
+    assert "/wrist/image_raw: frame wrist_camera_optical_frame, 80 images, camera info /wrist/camera_info" in out
