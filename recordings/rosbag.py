@@ -145,9 +145,11 @@ def read_log(path, image_topics: Iterable[str] | None = None) -> BagLog:
     joints: list = []
     topics: dict[str, list] = {}
     start, end = None, None
+    from mcap.reader import NonSeekingReader
+
     with open(path, "rb") as f:
-        try:
-            for schema, channel, message, msg in _messages(_reader(f)):
+        try:  # record by record: the seeking reader, unordered, reads every chunk before the first message
+            for schema, channel, message, msg in _messages(NonSeekingReader(f)):
                 typ = schema.name if schema is not None else ""
                 entry = topics.setdefault(channel.topic, [typ, 0])
                 entry[1] += 1
