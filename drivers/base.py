@@ -178,3 +178,8 @@ class Camera(Device):
     def lock_focus_and_exposure(self) -> dict:
         """Freeze focus (and exposure where configured); returns the settings it locked."""
         return {}
+
+    @classmethod
+    def share_hardware(cls, cameras: list) -> None:
+        """Called once with all of a rig's cameras of this class, before any connects: a driver
+        whose cameras share a device (sockets of one OAK) groups them here."""

@@ -260,6 +260,8 @@ def build_rig_drivers(raw_rig: dict) -> RigDrivers:
         else:
             cameras[name] = camera_class(driver, name)(name, cfg)
 
+    for cls in dict.fromkeys(type(c) for c in cameras.values()):
+        cls.share_hardware([c for c in cameras.values() if type(c) is cls])
     if world is not None:
         operator = _start_simulation(world, settings.sim)
     return RigDrivers(robot=robot, cameras=cameras, world=world, operator=operator)

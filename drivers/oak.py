@@ -14,7 +14,7 @@ Rig file keys (``cameras.<name>`` section)::
       wrist:
         mount: wrist
         driver: oak
-        device_id: 14442C10D13EABCE00  # DeviceId (mxid), or a USB port name ("1.3") or IP;
+        device_id: 14442C10D13EABCE00  # DeviceId (mxid), or a USB port name ("1.3", quoted) or IP;
                                        # optional when exactly one device is attached
                                        # (mxid: the same, under depthai's older name)
         socket: CAM_A                  # CAM_A..CAM_H, or rgb / color / center (CAM_A),
@@ -46,13 +46,19 @@ raises ``MessageQueue.QueueException``) is a named :class:`DriverError`; a calib
 a lens position (depthai answers 0) needs ``lens_position`` in the rig file.
 
 Frames' own intrinsics: ``getCameraIntrinsics`` scales the EEPROM calibration and ignores the
-sensor mode the Camera node picks (a cropped read-out window), while each v3 frame carries its
-real geometry (``ImgFrame.getTransformation()``: ``getIntrinsicMatrix()``, ``getSize()``). The
-first frame is checked against the reported factory intrinsics (fx, fy, cx, cy within
-:data:`INTRINSICS_TOLERANCE_PX`), else :class:`FrameIntrinsicsMismatch` names both and the fix.
-When they agree the calibration's values stay (reported from ``connect()`` on, they must not
-change mid-session). Rig-file intrinsics (the user's own calibration) and frames without a valid
-transformation are not compared.
+sensor mode the Camera node picks (a cropped read-out window: an OAK-D's 4056 x 3040 IMX378 asked
+for 1920 x 1080 reads a binned 3840 x 2160 window, fx 1540 where the scaled calibration says
+1458), while each v3 frame carries its real geometry (``ImgFrame.getTransformation()``:
+``getIntrinsicMatrix()``, ``getSize()``). So ``connect()`` reads the first frame's
+transformation: where it differs from the scaled calibration by more than
+:data:`INTRINSICS_TOLERANCE_PX`, its camera matrix (with the factory distortion, which a crop and
+a scale leave unchanged) is what the driver reports (``intrinsics_source`` says which). The
+intrinsics then hold for the session: a later frame whose transformation differs is a
+:class:`FrameIntrinsicsMismatch`. Rig-file intrinsics (the user's own calibration) and frames
+without a valid transformation are taken as they are.
+
+Several cameras of one device (two sockets) share its one connection and pipeline
+(:mod:`drivers.oak_device`; the factory groups them by ``device_id``).
 """
 
 from __future__ import annotations
@@ -60,10 +66,20 @@ from __future__ import annotations
 import datetime
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from hybrid_handeye.drivers.base import Camera, Frame, Intrinsics, camera_keys, camera_settings, intrinsics_from_config
 from hybrid_handeye.drivers.errors import DriverError
+from hybrid_handeye.drivers.oak_device import (  # noqa: F401 - the device listing, used through oak too
+    OakDevice,
+    device_record,
+    enum_name,
+    find_device,
+    import_depthai,
+    list_devices,
+    share_devices,
+)
 from hybrid_handeye.settings import setting
 
 SOCKET_ALIASES = {
@@ -81,19 +97,14 @@ DEFAULT_RESOLUTION = (1920, 1080)
 # length moves a point at the edge of a 1920 px wide view (f ~1400 px) by 0.34 px; a cropping
 # sensor mode is off by tens of pixels, float32 rounding by about 1e-4 px
 INTRINSICS_TOLERANCE_PX = 0.5
+# the first frame after the pipeline starts (its own transformation settles the intrinsics): a
+# device's first frames come within about a second; auto exposure may take a few more
+FIRST_FRAME_TIMEOUT_S = 5.0
 
 
 class FrameIntrinsicsMismatch(DriverError):
     """The intrinsics the driver reports are not those its frames carry
     (``ImgFrame.getTransformation()``)."""
-
-
-def import_depthai():
-    try:
-        import depthai
-    except ImportError as exc:
-        raise DriverError(f"the OAK driver needs the 'depthai' package (v3): pip install depthai ({exc}).") from None
-    return depthai
 
 
 def socket_name(value) -> str:
@@ -106,56 +117,6 @@ def socket_name(value) -> str:
         return text.upper()
     valid = ", ".join(SOCKET_NAMES + tuple(SOCKET_ALIASES))
     raise DriverError(f"unknown OAK camera socket {value!r}; use one of: {valid}.")
-
-
-def device_record(info) -> dict:
-    """Plain description of a ``dai.DeviceInfo``."""
-    return {
-        "id": str(info.getDeviceId()),
-        "name": str(getattr(info, "name", "")),
-        "state": _enum_name(getattr(info, "state", "")),
-        "protocol": _enum_name(getattr(info, "protocol", "")),
-        "platform": _enum_name(getattr(info, "platform", "")),
-    }
-
-
-def _enum_name(v) -> str:
-    name = getattr(v, "name", None)
-    return str(name if name is not None else v).replace("X_LINK_", "")
-
-
-def list_devices(dai=None) -> list:
-    """``dai.Device.getAllAvailableDevices()`` (fast; never a 10 s search)."""
-    dai = dai or import_depthai()
-    try:
-        return list(dai.Device.getAllAvailableDevices())
-    except RuntimeError as exc:
-        raise DriverError(f"depthai could not list OAK devices ({exc}). Check the USB permissions "
-                          "(udev rules) and the connection.") from None
-
-
-def find_device(device_id: str | None, dai=None):
-    """The ``DeviceInfo`` matching ``device_id`` (DeviceId or name), or the only device when
-    ``device_id`` is None; a :class:`DriverError` listing what was found otherwise."""
-    infos = list_devices(dai)
-    found = [device_record(i) for i in infos]
-    listing = "; ".join(f"{d['id']} (name {d['name'] or '-'}, {d['state']})" for d in found) or "none"
-    if device_id is None:
-        if len(infos) == 1:
-            return infos[0]
-        if not infos:
-            raise DriverError("no OAK device found. Check the USB cable (USB3, powered hub for "
-                              "OAK-D), the udev rules, that no other program holds the camera, "
-                              "and for PoE models the network; 'handeye devices' lists what is "
-                              "attached.")
-        raise DriverError(f"several OAK devices are attached ({listing}); set device_id for this "
-                          "camera in the rig file.")
-    for info, rec in zip(infos, found):
-        if device_id in (rec["id"], rec["name"]):
-            return info
-    raise DriverError(f"OAK device {device_id!r} not found; found: {listing}. Check the device id "
-                      "in the rig file ('handeye devices' lists attached devices), the cable, and "
-                      "that no other program is using the camera.")
 
 
 def frame_intrinsics_problem(transformation, intr: Intrinsics, tol_px: float = INTRINSICS_TOLERANCE_PX) -> str:
@@ -178,6 +139,18 @@ def frame_intrinsics_problem(transformation, intr: Intrinsics, tol_px: float = I
             f"{tol_px:g} px)")
 
 
+def frame_intrinsics(transformation, factory: Intrinsics) -> Intrinsics:
+    """The camera matrix a frame's own ``ImgTransformation`` carries, with the factory calibration's
+    distortion (distortion acts on normalised coordinates, which a crop and a scale of the sensor
+    window leave unchanged)."""
+    w, h = (int(v) for v in transformation.getSize())
+    if (w, h) != (factory.width, factory.height):
+        raise DriverError(f"the OAK camera delivers {w}x{h} frames, not the configured "
+                          f"{factory.width}x{factory.height}.")
+    K = np.asarray(transformation.getIntrinsicMatrix(), dtype=float)
+    return Intrinsics(width=w, height=h, K=K, dist=np.asarray(factory.dist, dtype=float))
+
+
 def factory_intrinsics(calib, socket, size: tuple[int, int], dai=None) -> Intrinsics:
     """Factory calibration of ``socket`` scaled/cropped to ``size`` (width, height)."""
     w, h = int(size[0]), int(size[1])
@@ -187,9 +160,9 @@ def factory_intrinsics(calib, socket, size: tuple[int, int], dai=None) -> Intrin
                           "the camera's intrinsics in the rig file.")
     if hasattr(calib, "getDistortionModel"):
         model = calib.getDistortionModel(socket)
-        if _enum_name(model) != "Perspective":
+        if enum_name(model) != "Perspective":
             raise DriverError(f"the OAK camera on {socket.name} is calibrated with the "
-                              f"{_enum_name(model)} model; only the perspective (OpenCV rational) "
+                              f"{enum_name(model)} model; only the perspective (OpenCV rational) "
                               "model is supported. Give pinhole intrinsics in the rig file.")
     try:
         K = np.asarray(calib.getCameraIntrinsics(socket, w, h), dtype=float)
@@ -206,10 +179,32 @@ def factory_intrinsics(calib, socket, size: tuple[int, int], dai=None) -> Intrin
     return Intrinsics(width=w, height=h, K=K, dist=dist)
 
 
+def _device_id(value) -> str | None:
+    """A device id as text: YAML reads an all-digit mxid as a number, a USB port name such as 1.3 as
+    a float (whose digits may be lost: 1.10 reads as 1.1), which must be quoted."""
+    if value is None or value == "":
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | str):
+        raise ValueError(f"{value!r} is not a device id; write it in quotes (a USB port name such as "
+                         "'1.3' or an IP address), as 'handeye devices' prints it")
+    return str(value)
+
+
+def _socket(value) -> str:
+    try:
+        return socket_name(value)
+    except DriverError as exc:
+        raise ValueError(str(exc).rstrip(".")) from None
+
+
 @dataclass(frozen=True)
 class OakSettings:
     """The OAK driver's settings in its ``cameras.<name>`` section (see the module docstring)."""
 
+    device_id: Any = setting(None, convert=_device_id)
+    mxid: Any = setting(None, convert=_device_id)  # depthai's older name for device_id
+    socket: str = setting("CAM_A", convert=_socket)
+    resolution: tuple[int, int] = setting(DEFAULT_RESOLUTION, lo=1)
     fps: float = setting(10.0, lo=0, hi=120, lo_open=True)
     lens_position: int | None = setting(None, lo=0, hi=255)  # None: the factory calibration's
     exposure_us: int | None = setting(None, lo=1, hi=1_000_000)  # None: auto exposure
@@ -220,34 +215,22 @@ class OakSettings:
     queue_size: int = setting(4, lo=1)
 
 
-def _pair(value, what: str, where: str) -> tuple[int, int]:
-    try:
-        a, b = (int(v) for v in value)
-    except (TypeError, ValueError):
-        raise DriverError(f"{where}.{what} must be [width, height], got {value!r}.") from None
-    if a <= 0 or b <= 0:
-        raise DriverError(f"{where}.{what} must be positive, got {value!r}.")
-    return a, b
-
-
 class OakCamera(Camera):
-    """One camera socket of an OAK device (see the module docstring for ``cfg`` keys)."""
+    """One camera socket of an OAK device (see the module docstring for ``cfg`` keys). Cameras on
+    sockets of one device share it (:mod:`drivers.oak_device`)."""
 
-    KEYS = camera_keys(OakSettings, "device_id", "mxid", "socket", "resolution")
+    KEYS = camera_keys(OakSettings)
 
     def __init__(self, name: str, cfg: dict):
         self.name = name
         cfg = dict(cfg or {})
-        where = f"cameras.{name}"
-        self.where = where
-        self.requested_id = cfg.get("device_id", cfg.get("mxid"))
-        self.requested_id = None if self.requested_id in (None, "") else str(self.requested_id)
-        try:
-            self.socket_name = socket_name(cfg.get("socket", "CAM_A"))
-        except DriverError as exc:
-            raise DriverError(f"rig file: {where}.socket: {exc}") from None
-        self.resolution = _pair(cfg.get("resolution", DEFAULT_RESOLUTION), "resolution", where)
+        where = self.where = f"cameras.{name}"
         s = self.config = camera_settings(OakSettings, cfg, name)
+        if s.device_id is not None and s.mxid is not None and s.device_id != s.mxid:
+            raise DriverError(f"rig file: {where}.device_id {s.device_id!r} and {where}.mxid {s.mxid!r} name two "
+                              "devices; keep device_id only.")
+        self.requested_id = s.device_id if s.device_id is not None else s.mxid
+        self.socket_name, self.resolution = s.socket, s.resolution
         self.fps, self.lens_position_cfg, self.exposure_us, self.iso = s.fps, s.lens_position, s.exposure_us, s.iso
         self.auto_exposure_lock, self.white_balance_k = s.auto_exposure_lock, s.white_balance_k
         self.timeout_s, self.queue_size = s.timeout_s, s.queue_size
@@ -256,68 +239,57 @@ class OakCamera(Camera):
         if self.override is not None and (self.override.width, self.override.height) != self.resolution:
             raise DriverError(f"{where}.intrinsics.size {[self.override.width, self.override.height]} "
                               f"differs from {where}.resolution {list(self.resolution)}.")
-        self._dai = None
-        self._device = None
-        self._pipeline = None
+        self.device = OakDevice(self.requested_id)  # its own, unless the factory groups it with others
         self._queue = None
         self._control = None
-        self._info = None
         self._intrinsics: Intrinsics | None = None
-        self._frame_checked = False  # the first frame's own intrinsics were compared
+        self.intrinsics_source = ""  # where the reported intrinsics come from (set on connect)
         self.lens_position: int | None = None
         self.has_autofocus = False
 
+    @classmethod
+    def share_hardware(cls, cameras) -> None:
+        share_devices(cameras)
+
+    @property
+    def _dai(self):
+        return self.device.dai
+
+    @property
+    def _pipeline(self):
+        return self.device.pipeline
+
+    @property
+    def _info(self):
+        return self.device.info
+
     # -- lifecycle ---------------------------------------------------------------------------
     def connect(self) -> None:
-        if self._device is not None:
+        if self.device.has(self):
             return
-        dai = self._dai = import_depthai()
-        self._frame_checked = False
-        info = find_device(self.requested_id, dai)
-        self._info = info
-        rec = device_record(info)
+        self.device.attach(self)
         try:
-            self._device = dai.Device(info)
-        except RuntimeError as exc:
-            raise DriverError(f"OAK device {rec['id']} was found but could not be opened ({exc}). "
-                              "Another program may be using it; unplug and replug it, or close "
-                              "the other program.") from None
-        try:
-            self._open_pipeline(dai, rec)
+            self._settle_intrinsics()
         except BaseException:
             self.close()
             raise
 
-    def _open_pipeline(self, dai, rec: dict) -> None:
+    def prepare_output(self, dai, device, calib, pipeline, rec: dict) -> None:
+        """This camera's output in its device's ``pipeline`` (called by :class:`OakDevice` before
+        it starts the pipeline)."""
         socket = getattr(dai.CameraBoardSocket, self.socket_name)
-        connected = [s.name for s in self._device.getConnectedCameras()]
+        connected = [s.name for s in device.getConnectedCameras()]
         if self.socket_name not in connected:
             raise DriverError(f"OAK device {rec['id']} has no camera on {self.socket_name} "
                               f"({self.where}.socket); its cameras are on: {', '.join(connected) or 'none'}.")
-        features = {f.socket.name: f for f in self._device.getConnectedCameraFeatures()}
-        feat = features.get(self.socket_name)
-        self.has_autofocus = bool(getattr(feat, "hasAutofocus", False))
-        calib = self._device.readCalibration()
+        features = {f.socket.name: f for f in device.getConnectedCameraFeatures()}
+        self.has_autofocus = bool(getattr(features.get(self.socket_name), "hasAutofocus", False))
         if self.override is not None:
-            self._intrinsics = self.override
+            self._intrinsics, self.intrinsics_source = self.override, "the rig file"
         else:
             self._intrinsics = factory_intrinsics(calib, socket, self.resolution, dai)
-        if self.has_autofocus:
-            if self.lens_position_cfg is not None:
-                self.lens_position = int(self.lens_position_cfg)
-            else:
-                try:
-                    lens = int(calib.getLensPosition(socket))
-                except RuntimeError:
-                    lens = 0
-                if lens <= 0:  # depthai answers 0 when the calibration holds no lens position
-                    raise DriverError(
-                        f"{self.where}.lens_position is needed: {self.socket_name} has autofocus but "
-                        "no factory lens position, and intrinsics hold only at the lens position "
-                        "they were calibrated at. Set lens_position (0..255) in the rig file."
-                    )
-                self.lens_position = lens
-        pipeline = dai.Pipeline(self._device)
+            self.intrinsics_source = "the factory calibration"
+        self.lens_position = self._lens_position(calib, socket) if self.has_autofocus else None
         cam = pipeline.create(dai.node.Camera).build(socket)
         # No on-device undistortion: frames must match the factory distortion model.
         out = cam.requestOutput(self.resolution, dai.ImgFrame.Type.BGR888i, dai.ImgResizeMode.CROP, self.fps,
@@ -325,13 +297,39 @@ class OakCamera(Camera):
         self._apply_controls(cam.initialControl, lock=False)
         self._queue = out.createOutputQueue(maxSize=self.queue_size, blocking=False)
         self._control = cam.inputControl.createInputQueue()
-        self._pipeline = pipeline
+
+    def _lens_position(self, calib, socket) -> int:
+        if self.lens_position_cfg is not None:
+            return int(self.lens_position_cfg)
         try:
-            pipeline.start()
-        except RuntimeError as exc:
-            raise DriverError(f"the OAK pipeline for {self.where} ({self.resolution[0]}x"
-                              f"{self.resolution[1]} at {self.fps:g} fps on {self.socket_name}) did "
-                              f"not start ({exc}); try a resolution/fps the sensor supports.") from None
+            lens = int(calib.getLensPosition(socket))
+        except RuntimeError:
+            lens = 0
+        if lens <= 0:  # depthai answers 0 when the calibration holds no lens position
+            raise DriverError(
+                f"{self.where}.lens_position is needed: {self.socket_name} has autofocus but "
+                "no factory lens position, and intrinsics hold only at the lens position "
+                "they were calibrated at. Set lens_position (0..255) in the rig file."
+            )
+        return lens
+
+    def forget_output(self) -> None:
+        """The device closed: this camera's queues are gone."""
+        self._queue = self._control = None
+
+    def _settle_intrinsics(self) -> None:
+        """Factory intrinsics follow the sensor window the frames come from: the first frame's own
+        transformation is read once, and where it contradicts the scaled calibration (a cropping
+        sensor mode) its camera matrix is the one reported for the whole session."""
+        if self.override is not None:
+            return
+        msg = self._next_message(max(self.timeout_s, FIRST_FRAME_TIMEOUT_S), None)
+        transformation = msg.getTransformation() if hasattr(msg, "getTransformation") else None
+        if frame_intrinsics_problem(transformation, self._intrinsics):
+            self._intrinsics = frame_intrinsics(transformation, self._intrinsics)
+            src = "x".join(str(int(v)) for v in transformation.getSourceSize())
+            self.intrinsics_source = (f"the factory calibration through the frames' own sensor window (a cropping "
+                                      f"sensor mode of the {src} sensor)")
 
     def _apply_controls(self, ctrl, lock: bool) -> dict:
         """Focus (and exposure/white balance as configured) on a ``CameraControl``."""
@@ -355,17 +353,9 @@ class OakCamera(Camera):
         return locked
 
     def close(self) -> None:
-        if self._pipeline is not None:
-            try:
-                self._pipeline.stop()
-            except RuntimeError:
-                pass
-        if self._device is not None:
-            try:
-                self._device.close()
-            except RuntimeError:
-                pass
-        self._pipeline = self._device = self._queue = self._control = None
+        """Detach from the device (the last camera of a device closes it)."""
+        if self.device.has(self):
+            self.device.detach(self)
 
     # -- use ---------------------------------------------------------------------------------
     def lock_focus_and_exposure(self) -> dict:
@@ -381,12 +371,13 @@ class OakCamera(Camera):
         timeout_s = self.timeout_s if timeout_s is None else float(timeout_s)
         dai = self._dai
         t_call = dai.Clock.now() if hasattr(dai, "Clock") else datetime.timedelta(seconds=time.monotonic())
+        return self._frame(self._next_message(timeout_s, t_call))
+
+    def _next_message(self, timeout_s: float, started_after):
+        """The next queued frame whose exposure started after ``started_after`` (None: any)."""
         deadline = time.monotonic() + timeout_s
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                break
-            closed = getattr(getattr(dai, "MessageQueue", None), "QueueException", RuntimeError)
+        closed = getattr(getattr(self._dai, "MessageQueue", None), "QueueException", RuntimeError)
+        while (left := deadline - time.monotonic()) > 0:
             try:
                 msg = self._queue.get(datetime.timedelta(seconds=left))
             except (RuntimeError, closed) as exc:  # depthai v3: a closed queue raises QueueException
@@ -396,9 +387,9 @@ class OakCamera(Camera):
                                   "reconnect the camera.") from None
             if msg is None:
                 break
-            if self._ts(msg, "START") < t_call:
+            if started_after is not None and self._ts(msg, "START") < started_after:
                 continue  # queued before the call (e.g. during the last robot move)
-            return self._frame(msg)
+            return msg
         raise DriverError(f"no frame from the OAK camera {self.where} ({self.device_id()}, "
                           f"{self.socket_name}) within {timeout_s:g} s. Check the USB cable (USB3) "
                           "and power, or lower the resolution/fps.")
@@ -421,8 +412,7 @@ class OakCamera(Camera):
         if img.shape[:2] != (self.resolution[1], self.resolution[0]):
             raise DriverError(f"the OAK camera {self.where} delivered {img.shape[1]}x{img.shape[0]} "
                               f"frames, not the configured {self.resolution[0]}x{self.resolution[1]}.")
-        if not self._frame_checked:
-            self._check_frame_intrinsics(msg)
+        self._check_frame_intrinsics(msg)
         exposure = msg.getExposureTime() if hasattr(msg, "getExposureTime") else None
         lens = msg.getLensPosition() if hasattr(msg, "getLensPosition") else None
         return Frame(
@@ -434,16 +424,16 @@ class OakCamera(Camera):
         )
 
     def _check_frame_intrinsics(self, msg) -> None:
+        """Every frame's own transformation must match the intrinsics reported since connect()."""
         if self.override is None and hasattr(msg, "getTransformation"):
             problem = frame_intrinsics_problem(msg.getTransformation(), self._intrinsics)
             if problem:
+                problem = problem.replace("the factory calibration scaled to", "the intrinsics reported at connect for")
                 raise FrameIntrinsicsMismatch(
-                    f"the OAK camera {self.where} ({self.socket_name}): {problem}. The sensor mode the "
-                    "camera picked for this resolution reads a cropped window of the sensor, which the "
-                    "factory calibration's scaling does not know about; trust the frames' values. Fix: "
-                    f"choose {self.where}.resolution with the sensor's full aspect ratio, or give these "
-                    f"intrinsics (K as above, dist from 'handeye devices') under {self.where}.intrinsics.")
-        self._frame_checked = True
+                    f"the OAK camera {self.where} ({self.socket_name}): {problem}. The camera changed its "
+                    "sensor window during the session, so its images no longer fit the intrinsics it was "
+                    "connected with. Fix: keep other programs from reconfiguring the device, and record "
+                    "again (handeye acquire --resume keeps the samples taken so far).")
 
     def intrinsics(self) -> Intrinsics:
         if self._intrinsics is None:
@@ -456,7 +446,7 @@ class OakCamera(Camera):
         return self.requested_id or "?"
 
     def _require_open(self) -> None:
-        if self._queue is None:
+        if self._queue is None or not self.device.has(self):
             raise DriverError(f"camera {self.name} is not connected; call connect() first.")
 
 

@@ -95,11 +95,23 @@ def test_frames_carry_host_synced_epoch_timestamps_and_skip_stale_queued_frames(
 
 
 def test_grab_timeout_is_a_driver_error(monkeypatch):
-    dai = make_fake_depthai([FakeDevice(frames=False)])
+    dai = make_fake_depthai([FakeDevice()])
     monkeypatch.setitem(sys.modules, "depthai", dai)
     with _cam() as cam:
+        dai.fake_devices[0].frames = False  # the device stops delivering mid-session
         with pytest.raises(DriverError, match="no frame from the OAK camera cameras.wrist"):
             cam.grab(timeout_s=0.2)
+
+
+def test_connect_waits_for_the_first_frame_and_its_absence_is_a_driver_error(monkeypatch):
+    import hybrid_handeye.drivers.oak as oak
+
+    dai = make_fake_depthai([FakeDevice(frames=False)])
+    monkeypatch.setitem(sys.modules, "depthai", dai)
+    monkeypatch.setattr(oak, "FIRST_FRAME_TIMEOUT_S", 0.2)
+    with pytest.raises(DriverError, match="no frame from the OAK camera cameras.wrist"):
+        _cam(timeout_s=0.1).connect()
+    assert dai.fake_log.closed == ["14442C10D13EABCE00"]  # nothing left open
 
 
 def test_device_not_found_lists_what_was_found_and_never_opens_anything(dai):
@@ -315,33 +327,127 @@ def test_the_fakes_sensor_mode_crops_as_depthais_own_transformations_compose():
     assert ours.getSize() == t.getSize() == (1920, 1080) and ours.getSourceSize() == t.getSourceSize()
 
 
-def test_a_cropping_sensor_mode_is_a_named_error_with_both_intrinsics_and_the_fix(monkeypatch):
+def test_a_cropping_sensor_mode_reports_the_frames_own_intrinsics(monkeypatch):
+    # an OAK-D's IMX378 at 1920x1080 reads a 2x binned 3840x2160 window: the factory calibration
+    # scaled to 1920x1080 (fx 3000 * 1920 / 4056 = 1420) is 5.6 % off the frames' real fx 1500
     with _cropping(monkeypatch, (3840, 2160)) as cam:
-        K = cam.intrinsics().K  # the factory calibration scaled to 1920x1080: fx 3000 * 1920 / 4056
-        assert K[0, 0] == pytest.approx(3000 * 1920 / 4056)
-        with pytest.raises(FrameIntrinsicsMismatch) as exc:
-            cam.grab()
-    msg = str(exc.value)
-    assert "fx 1500.00, fy 1500.50, cx 961.00, cy 539.00" in msg  # the frames' own (a 2x binned 4K window)
-    assert f"fx {K[0, 0]:.2f}" in msg and "cameras.wrist.resolution" in msg and "cameras.wrist.intrinsics" in msg
-    assert isinstance(exc.value, DriverError)  # the CLI's exit 2, no traceback
+        K = cam.intrinsics().K
+        np.testing.assert_allclose(K[:2], [[1500.0, 0, 961.0], [0, 1500.5, 539.0]], atol=1e-3)
+        assert cam.intrinsics().dist[0] == pytest.approx(0.1)  # the factory distortion
+        assert "sensor window" in cam.intrinsics_source and "4056x3040" in cam.intrinsics_source
+        before = cam.intrinsics()
+        assert cam.grab().image.shape == (1080, 1920, 3)
+        assert cam.intrinsics() is before  # fixed for the session
+
+
+def test_the_cropped_intrinsics_project_like_the_sensor_window(monkeypatch):
+    """A point seen through the factory calibration at full resolution lands, after the window's
+    crop and scale, where the reported intrinsics put it."""
+    import cv2
+
+    sensor = FakeSensor(mode_size=(3840, 2160))
+    full = np.array(sensor.K, dtype=float)
+    monkeypatch.setitem(sys.modules, "depthai", make_fake_depthai([FakeDevice(sensors=[sensor])]))
+    with _cam() as cam:
+        intr = cam.intrinsics()
+    pts = np.array([[0.3, -0.2, 1.0], [-0.5, 0.4, 2.0], [0.0, 0.0, 1.0]])
+    dist = np.array(sensor.dist, dtype=float)
+    on_sensor = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), full, dist)[0].reshape(-1, 2)
+    in_frame = (on_sensor - [(4056 - 3840) / 2, (3040 - 2160) / 2]) * 0.5  # crop, then 2x binning
+    ours = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), intr.K, intr.dist)[0].reshape(-1, 2)
+    np.testing.assert_allclose(ours, in_frame, atol=1e-3)
 
 
 @pytest.mark.parametrize("width, agrees", [(4055, True), (4053, False)])
 def test_frame_intrinsics_agree_within_a_fraction_of_a_pixel(monkeypatch, width, agrees):
     # a mode 1 (3) px narrower than the sensor: the focal length differs by 0.35 (1.05) px
     with _cropping(monkeypatch, (width, 3040)) as cam:
-        before = cam.intrinsics()
         t = cam._queue.node.transformation()
-        off = abs(t.getIntrinsicMatrix()[0][0] - before.K[0, 0])
+        scaled = 3000 * 1920 / 4056  # the factory calibration scaled to the output
+        off = abs(t.getIntrinsicMatrix()[0][0] - scaled)
         assert bool(off <= INTRINSICS_TOLERANCE_PX) == agrees and 0.3 < off < 1.1
-        if agrees:
+        expected = scaled if agrees else t.getIntrinsicMatrix()[0][0]
+        assert cam.intrinsics().K[0, 0] == pytest.approx(expected, abs=1e-3)
+        assert ("calibration" in cam.intrinsics_source) and (("sensor window" in cam.intrinsics_source) != agrees)
+        cam.grab()
+
+
+def test_a_sensor_window_that_changes_mid_session_is_a_named_error(monkeypatch):
+    with _cropping(monkeypatch, None) as cam:
+        cam.grab()
+        cam._queue.node.pipeline.device._spec.sensors[0].mode_size = (3840, 2160)  # reconfigured behind our back
+        with pytest.raises(FrameIntrinsicsMismatch) as exc:
             cam.grab()
-            cam.grab()
-            assert cam.intrinsics() is before  # the calibration's values stay for the session
-        else:
-            with pytest.raises(FrameIntrinsicsMismatch, match="by up to 1.05 px"):
-                cam.grab()
+    msg = str(exc.value)
+    assert "fx 1500.00, fy 1500.50, cx 961.00, cy 539.00" in msg and "reported at connect" in msg
+    assert "--resume" in msg and isinstance(exc.value, DriverError)  # the CLI's exit 2, no traceback
+
+
+def _two_socket_cameras(**extra):
+    wrist = OakCamera("wrist", {"device_id": "14442C10D13EABCE00", "socket": "CAM_A", **extra})
+    mono = OakCamera("mono", {"device_id": "14442C10D13EABCE00", "socket": "left", "resolution": [1280, 800]})
+    OakCamera.share_hardware([wrist, mono])
+    return wrist, mono
+
+
+def test_the_fake_refuses_a_second_connection_to_an_open_device_as_depthai_does(dai):
+    info = dai.Device.getAllAvailableDevices()[0]
+    first = dai.Device(info)
+    with pytest.raises(RuntimeError, match="X_LINK_DEVICE_ALREADY_IN_USE"):
+        dai.Device(info)
+    first.close()
+    dai.Device(info).close()
+
+
+def test_two_sockets_of_one_device_share_one_connection_and_one_pipeline(dai):
+    wrist, mono = _two_socket_cameras()
+    with wrist, mono:
+        assert dai.fake_log.opened == ["14442C10D13EABCE00"]
+        assert [c for c in dai.fake_log.calls if c[0] in ("build", "start")] == [
+            ("build", "CAM_A"), ("build", "CAM_B"), ("start",)]
+        assert wrist.grab().image.shape == (1080, 1920, 3) and mono.grab().image.shape == (800, 1280, 3)
+        assert mono.intrinsics().K[0, 0] == pytest.approx(800.0)
+        wrist.close()  # the other camera still streams
+        assert dai.fake_log.closed == [] and mono.grab().image.shape == (800, 1280, 3)
+        wrist.connect()  # attaches again to the open device
+        assert dai.fake_log.opened == ["14442C10D13EABCE00"] and wrist.grab() is not None
+    assert dai.fake_log.closed == ["14442C10D13EABCE00"]
+
+
+def test_alone_each_socket_would_open_the_device_twice_and_fail(dai):
+    wrist = OakCamera("wrist", {"device_id": "14442C10D13EABCE00", "socket": "CAM_A"})
+    mono = OakCamera("mono", {"device_id": "14442C10D13EABCE00", "socket": "left", "resolution": [1280, 800]})
+    with wrist:
+        with pytest.raises(DriverError, match="could not be opened.*X_LINK_DEVICE_ALREADY_IN_USE"):
+            mono.connect()
+
+
+def test_a_shared_device_that_fails_to_start_names_every_camera_and_closes(monkeypatch):
+    dai = make_fake_depthai([FakeDevice(start_error="X_LINK_ERROR")])
+    monkeypatch.setitem(sys.modules, "depthai", dai)
+    wrist, mono = _two_socket_cameras()
+    with pytest.raises(DriverError, match="cameras.wrist: 1920x1080.*cameras.mono: 1280x800"):
+        mono.connect()
+    assert dai.fake_log.closed == ["14442C10D13EABCE00"]
+
+
+def test_two_cameras_on_one_socket_or_an_ambiguous_device_are_refused():
+    a = OakCamera("wrist", {"device_id": "14442C10D13EABCE00", "socket": "CAM_A"})
+    b = OakCamera("fixed", {"device_id": "14442C10D13EABCE00", "socket": "rgb"})
+    with pytest.raises(DriverError, match="cameras.wrist and cameras.fixed both name socket CAM_A"):
+        OakCamera.share_hardware([a, b])
+    c = OakCamera("other", {"socket": "CAM_B"})
+    with pytest.raises(DriverError, match="cameras.other name no device_id"):
+        OakCamera.share_hardware([OakCamera("w", {"device_id": "1844"}), c])
+
+
+def test_device_ids_as_yaml_reads_them():
+    assert OakCamera("w", {"device_id": 184430101234567800}).requested_id == "184430101234567800"  # all digits
+    assert OakCamera("w", {"mxid": "14442C10D13EABCE00"}).requested_id == "14442C10D13EABCE00"
+    with pytest.raises(DriverError, match=r"cameras.w.device_id: 1.1 is not a device id; write it in quotes"):
+        OakCamera("w", {"device_id": 1.10})  # a USB port name YAML read as a number
+    with pytest.raises(DriverError, match="device_id .* and cameras.w.mxid .* name two devices"):
+        OakCamera("w", {"device_id": "a", "mxid": "b"})
 
 
 def test_rig_file_intrinsics_are_not_compared_with_the_frames(monkeypatch):

@@ -239,6 +239,7 @@ class Log:
 
 def make_fake_depthai(devices: list[FakeDevice] | None = None, log: Log | None = None) -> types.ModuleType:
     devices = list(devices if devices is not None else [FakeDevice()])
+    open_now: set[str] = set()  # device ids with an open Device()
     log = log or Log()
 
     class DeviceInfo:
@@ -303,6 +304,9 @@ def make_fake_depthai(devices: list[FakeDevice] | None = None, log: Log | None =
                 raise AssertionError("Device(info) for a device that is not attached")
             if self._spec.open_error:
                 raise RuntimeError(self._spec.open_error)
+            if self._spec.device_id in open_now:  # depthai: one connection (and one pipeline) per device
+                raise RuntimeError("Failed to connect to device, error message: X_LINK_DEVICE_ALREADY_IN_USE")
+            open_now.add(self._spec.device_id)
             log.opened.append(self._spec.device_id)
             self._closed = False
 
@@ -329,6 +333,7 @@ def make_fake_depthai(devices: list[FakeDevice] | None = None, log: Log | None =
         def close(self):
             if not self._closed:
                 log.closed.append(self._spec.device_id)
+                open_now.discard(self._spec.device_id)
             self._closed = True
 
         def isClosed(self):
