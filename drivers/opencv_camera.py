@@ -43,6 +43,7 @@ import os
 import threading
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from hybrid_handeye.drivers.base import Camera, Frame, Intrinsics, camera_keys, camera_settings, intrinsics_from_config
@@ -63,11 +64,36 @@ _AUTO_EXPOSURE_VALUES = {"V4L2": (1.0, 3.0), "DSHOW": (0.25, 0.75), "MSMF": (0.2
 MAX_READ_FAILURES = 25
 
 
+def _device(value) -> int | str:
+    """A camera index (a number, or digits in a string) or a path/URL."""
+    if isinstance(value, bool) or not isinstance(value, int | str) or value == "":
+        raise ValueError(f"{value!r} is not a camera: give an index such as 0 or a path/URL such as /dev/video2")
+    if isinstance(value, str) and value.strip().lstrip("-").isdigit():
+        return int(value)
+    return value
+
+
+def _backend(value: str) -> str:
+    if value.lower() not in BACKENDS:
+        raise ValueError(f"{value!r} is not one of {', '.join(BACKENDS)}")
+    return value.lower()
+
+
+def _fourcc(value: str) -> str:
+    if len(value) != 4:
+        raise ValueError(f"must be 4 characters such as MJPG, got {value!r}")
+    return value
+
+
 @dataclass(frozen=True)
 class OpenCVSettings:
     """The OpenCV driver's typed settings in its ``cameras.<name>`` section (see the module docstring)."""
 
+    device: Any = setting(0, convert=_device)
+    backend: str = setting("any", convert=_backend)
+    resolution: tuple[int, int] | None = setting(None, lo=1)  # None: intrinsics.size
     fps: float | None = setting(None, lo=0, lo_open=True)
+    fourcc: str | None = setting(None, convert=_fourcc)
     autofocus: bool = False
     focus: float | None = None
     auto_exposure: bool = False
@@ -88,37 +114,23 @@ def _intrinsics(cfg: dict, where: str) -> Intrinsics:
 class OpenCVCamera(Camera):
     """A ``cv2.VideoCapture`` camera (see the module docstring for ``cfg`` keys)."""
 
-    KEYS = camera_keys(OpenCVSettings, "device", "backend", "resolution", "fourcc")
+    KEYS = camera_keys(OpenCVSettings)
 
     def __init__(self, name: str, cfg: dict):
         self.name = name
         cfg = dict(cfg or {})
         self.where = f"cameras.{name}"
         self._intr = _intrinsics(cfg, self.where)
-        device = cfg.get("device", 0)
-        if isinstance(device, str) and device.strip().lstrip("-").isdigit():
-            device = int(device)
-        self.device = device
-        backend = str(cfg.get("backend", "any")).lower()
-        if backend not in BACKENDS:
-            raise DriverError(f"{self.where}.backend {backend!r} is not one of {', '.join(BACKENDS)}.")
-        self.backend = backend
-        res = cfg.get("resolution", [self._intr.width, self._intr.height])
-        try:
-            self.resolution = tuple(int(v) for v in res)
-            assert len(self.resolution) == 2 and min(self.resolution) > 0
-        except (TypeError, ValueError, AssertionError):
-            raise DriverError(f"{self.where}.resolution must be [width, height], got {res!r}.") from None
+        st = self.config = camera_settings(OpenCVSettings, cfg, name)
+        self.device = device = st.device
+        self.backend, self.fourcc = st.backend, st.fourcc
+        self.resolution = st.resolution or (self._intr.width, self._intr.height)
         if self.resolution != (self._intr.width, self._intr.height):
             raise DriverError(f"{self.where}.resolution {list(self.resolution)} differs from "
                               f"{self.where}.intrinsics.size {[self._intr.width, self._intr.height]}; "
                               "intrinsics hold only at the resolution they were calibrated at.")
-        st = self.config = camera_settings(OpenCVSettings, cfg, name)
         self.fps, self.autofocus, self.focus = st.fps, st.autofocus, st.focus
         self.auto_exposure, self.exposure, self.timeout_s = st.auto_exposure, st.exposure, st.timeout_s
-        self.fourcc = cfg.get("fourcc")
-        if self.fourcc is not None and len(str(self.fourcc)) != 4:
-            raise DriverError(f"{self.where}.fourcc must be 4 characters such as MJPG, got {self.fourcc!r}.")
         self.is_file = isinstance(device, str) and os.path.isfile(device)
         self._cap = None
         self._cv2 = None

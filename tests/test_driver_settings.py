@@ -51,7 +51,8 @@ def test_oak_settings(key, value):
 
 @pytest.mark.parametrize("key, value", [
     ("autofocus", "false"), ("auto_exposure", "off"), ("timeout_s", "long"), ("fps", "x"), ("focus", "near"),
-    ("exposure", [1]),
+    ("exposure", [1]), ("backend", "vfw"), ("fourcc", "MJPEG"), ("resolution", [1920]), ("resolution", [0, 480]),
+    ("device", True), ("device", ""),
 ])
 def test_opencv_settings(key, value):
     with pytest.raises(DriverError, match=f"cameras.fixed.{key}"):
@@ -70,6 +71,14 @@ def test_readers():
     assert flag({"a": False}, "a", True, "s") is False and flag({}, "a", True, "s") is True
     with pytest.raises(DriverError, match="true or false"):
         flag({"a": "false"}, "a", True, "s")
+
+
+def test_opencv_settings_take_the_documented_forms():
+    cam = OpenCVCamera("fixed", {"intrinsics": INTR, "device": "2", "backend": "V4L2", "fourcc": "MJPG",
+                                 "resolution": [640, 480]})
+    assert (cam.device, cam.backend, cam.fourcc, cam.resolution) == (2, "v4l2", "MJPG", (640, 480))
+    assert OpenCVCamera("fixed", {"intrinsics": INTR, "device": "rtsp://cam/1"}).device == "rtsp://cam/1"
+    assert OpenCVCamera("fixed", {"intrinsics": INTR}).resolution == (640, 480)  # intrinsics.size
 
 
 def test_unknown_oak_socket_names_the_field_and_the_choices():
