@@ -185,14 +185,6 @@ def matrix_from_quat(q: np.ndarray) -> np.ndarray:
     )
 
 
-def rotvec_from_quat(q: np.ndarray) -> np.ndarray:
-    return log_so3(matrix_from_quat(q))
-
-
-def quat_from_rotvec(w: np.ndarray) -> np.ndarray:
-    return quat_from_matrix(exp_so3(w))
-
-
 def _axis_rot(axis: str, angle: float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
     if axis == "x":

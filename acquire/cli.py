@@ -47,20 +47,13 @@ def build_parser() -> argparse.ArgumentParser:
         prog="handeye",
         description="Simultaneous hand-eye calibration of wrist and fixed cameras (AXB = YC).",
     )
-    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    from hybrid_handeye.recordings.meta import software_version
+
+    parser.add_argument("--version", action="version", version=f"%(prog)s {software_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
     return parser
-
-
-def _version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("hybrid-handeye")
-    except Exception:
-        return "unknown"
 
 
 def user_message(exc: BaseException, wrap: bool | None = None) -> str:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import base64
 
 import numpy as np
+from hybrid_handeye import transforms as tf
 
 GREEN = {"r": 0.1, "g": 0.9, "b": 0.2, "a": 1.0}
 RED = {"r": 1.0, "g": 0.2, "b": 0.1, "a": 1.0}
@@ -72,10 +73,8 @@ def camera_calibration(camera: str, time_ns: int, intrinsics: dict) -> dict:
 
 def frame_transform(parent: str, child: str, T: np.ndarray, time_ns: int) -> dict:
     """``T`` is T_parent_child (4x4, metres)."""
-    from scipy.spatial.transform import Rotation
-
     T = np.asarray(T, dtype=float)
-    q = Rotation.from_matrix(T[:3, :3]).as_quat()  # x, y, z, w
+    q = tf.quat_from_matrix(tf.orthonormalize(T[:3, :3]))  # x, y, z, w
     return {
         "timestamp": timestamp(time_ns),
         "parent_frame_id": parent,
@@ -87,11 +86,9 @@ def frame_transform(parent: str, child: str, T: np.ndarray, time_ns: int) -> dic
 
 def transform_matrix(msg: dict) -> np.ndarray:
     """T_parent_child of a FrameTransform message."""
-    from scipy.spatial.transform import Rotation
-
     r, t = msg["rotation"], msg["translation"]
     T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat([r["x"], r["y"], r["z"], r["w"]]).as_matrix()
+    T[:3, :3] = tf.matrix_from_quat([r["x"], r["y"], r["z"], r["w"]])
     T[:3, 3] = [t["x"], t["y"], t["z"]]
     return T
 
