@@ -337,6 +337,25 @@ def is_rigid(T: np.ndarray, tol: float = 1e-6) -> bool:
     )
 
 
+def parse_rigid(value, tol: float = 1e-6) -> np.ndarray:
+    """A rigid transform written as nested lists: 4x4, or 3x4 with the last row [0, 0, 0, 1]
+    implied. Raises ``ValueError`` saying what is wrong (shape, rotation, last row); each layer
+    wraps it in its own error with the key's name."""
+    try:
+        T = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError("is not a matrix of numbers") from None
+    if T.shape == (3, 4):
+        T = np.vstack([T, [0.0, 0.0, 0.0, 1.0]])
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise ValueError(f"must be a 4x4 matrix of finite numbers, got shape {list(T.shape)}")
+    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=tol):
+        raise ValueError(f"has the last row {T[3].tolist()}; a rigid transform's is [0, 0, 0, 1]")
+    if not is_rigid(T, tol):
+        raise ValueError("has a rotation part that is not orthonormal with determinant +1")
+    return T
+
+
 def transform_points(T: np.ndarray, P: np.ndarray) -> np.ndarray:
     """Apply 4x4 ``T`` to ``(N, 3)`` points."""
     P = np.asarray(P, dtype=float)

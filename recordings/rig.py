@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 from hybrid_handeye import intrinsics
+from hybrid_handeye import transforms as tf
 from hybrid_handeye.board_geometry import BoardSpec, parse_board
 from hybrid_handeye.intrinsics import CameraIntrinsics
 from hybrid_handeye.recordings.errors import RigFileError
@@ -134,19 +135,12 @@ def _parse_camera(name: str, c, where: str) -> CameraSpec:
     intr = parse_intrinsics(c["intrinsics"], w) if c.get("intrinsics") is not None else None
     true_pose = None
     if c.get("true_pose") is not None:
-        bad = RigFileError(f"{w}: true_pose must be a 4x4 rigid transform in metres (orthonormal rotation, last "
-                           f"row [0, 0, 0, 1]), e.g. [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]; "
-                           f"got {c['true_pose']!r:.80}.")
         try:
-            true_pose = np.asarray(c["true_pose"], dtype=float)
-        except (TypeError, ValueError):
-            raise bad from None
-        if true_pose.shape == (3, 4):
-            true_pose = np.vstack([true_pose, [0, 0, 0, 1]])
-        R = true_pose[:3, :3] if true_pose.shape == (4, 4) else None
-        if (R is None or not np.all(np.isfinite(true_pose)) or not np.allclose(R.T @ R, np.eye(3), atol=1e-6)
-                or np.linalg.det(R) < 0 or not np.allclose(true_pose[3], [0, 0, 0, 1], atol=1e-9)):
-            raise bad
+            true_pose = tf.parse_rigid(c["true_pose"])
+        except ValueError as exc:
+            raise RigFileError(f"{w}: true_pose {exc}; it must be a 4x4 rigid transform in metres, e.g. "
+                               f"[[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]] (got "
+                               f"{c['true_pose']!r:.80}).") from None
     driver = str(c.get("driver", "sim"))
     if driver == "sim" and intr is None:
         raise RigFileError(f"{w}: simulated cameras need 'intrinsics' (size, K, dist).")

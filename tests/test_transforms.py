@@ -146,3 +146,13 @@ def test_euler_left_jacobian_matches_central_differences(seq):
             Rm = Rotation.from_euler(seq, ang - d).as_matrix()
             num = (tf.log_so3(Rp @ R.T) - tf.log_so3(Rm @ R.T)) / (2 * h)
             np.testing.assert_allclose(M[:, k], num, atol=1e-7)
+
+
+def test_parse_rigid_names_what_is_wrong():
+    T = tf.parse_rigid([[0, -1, 0, 0.1], [1, 0, 0, 0.2], [0, 0, 1, 0.3]])  # 3x4: the last row implied
+    assert tf.is_rigid(T) and T[3].tolist() == [0, 0, 0, 1] and T[1, 3] == pytest.approx(0.2)
+    for bad, reason in [("x", "not a matrix"), ([[1, 0], [0, 1]], "4x4"), (np.diag([1.0, 1, 1, 2]), "last row"),
+                        (np.diag([1.0, 1, -1, 1]), "determinant"), (np.diag([1.0, 2, 1, 1]), "orthonormal"),
+                        ([[np.nan] * 4] * 4, "finite")]:
+        with pytest.raises(ValueError, match=reason):
+            tf.parse_rigid(bad)

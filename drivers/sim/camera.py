@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from hybrid_handeye import intrinsics
+from hybrid_handeye import transforms as tf
 from hybrid_handeye.drivers.base import Camera, Frame, Intrinsics, camera_keys
 from hybrid_handeye.drivers.errors import DriverError
 from hybrid_handeye.settings import parse_section, setting
@@ -77,19 +78,9 @@ def parse_intrinsics(d, where: str) -> Intrinsics:
 
 def parse_pose(p, where: str) -> np.ndarray:
     try:
-        T = np.asarray(p, dtype=float)
-    except (TypeError, ValueError):
-        T = np.zeros(0)
-    if T.shape == (3, 4):
-        T = np.vstack([T, [0, 0, 0, 1]])
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise DriverError(f"{where}: true_pose must be a 4x4 rigid transform (metres).")
-    R = T[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
-        raise DriverError(f"{where}: true_pose has a rotation part that is not orthonormal.")
-    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=1e-12):
-        raise DriverError(f"{where}: true_pose's last row is {T[3].tolist()}; a rigid transform's is [0, 0, 0, 1].")
-    return T
+        return tf.parse_rigid(p)
+    except ValueError as exc:
+        raise DriverError(f"{where}: true_pose {exc} (a 4x4 rigid transform in metres).") from None
 
 
 class SimCamera(Camera):
