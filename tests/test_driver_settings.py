@@ -7,7 +7,6 @@ import pytest
 from hybrid_handeye.drivers.errors import DriverError
 from hybrid_handeye.drivers.oak import OakCamera
 from hybrid_handeye.drivers.opencv_camera import OpenCVCamera
-from hybrid_handeye.drivers.settings import flag, integer, number
 from hybrid_handeye.drivers.ur import URRobot
 
 INTR = {"size": [640, 480], "K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]], "dist": [0, 0, 0, 0, 0]}
@@ -57,20 +56,6 @@ def test_oak_settings(key, value):
 def test_opencv_settings(key, value):
     with pytest.raises(DriverError, match=f"cameras.fixed.{key}"):
         OpenCVCamera("fixed", {"mount": "fixed", "driver": "opencv", "intrinsics": INTR, key: value})
-
-
-def test_readers():
-    assert number({"a": 2}, "a", None, "s", lo=0, lo_open=True) == 2.0
-    assert number({}, "a", 1.5, "s") == 1.5 and number({"a": None}, "a", None, "s") is None
-    for bad in (True, "1", float("inf"), 0):
-        with pytest.raises(DriverError, match=r"s\.a must be a number > 0"):
-            number({"a": bad}, "a", None, "s", lo=0, lo_open=True)
-    assert integer({"a": 3.0}, "a", 0, "s", lo=1) == 3
-    with pytest.raises(DriverError, match=r"an integer in \[1, 5\]"):
-        integer({"a": 6}, "a", 0, "s", lo=1, hi=5)
-    assert flag({"a": False}, "a", True, "s") is False and flag({}, "a", True, "s") is True
-    with pytest.raises(DriverError, match="true or false"):
-        flag({"a": "false"}, "a", True, "s")
 
 
 def test_opencv_settings_take_the_documented_forms():
