@@ -13,3 +13,8 @@ class RobotFault(DriverError):
 
 class LimitViolation(DriverError):
     """A commanded motion would leave the rig file's safety envelope; it was not sent."""
+
+
+class FrameIntrinsicsMismatch(DriverError):
+    """A camera's frames do not carry the intrinsics its driver reported at connect (an OAK whose
+    sensor window changed mid-session: ``ImgFrame.getTransformation()``)."""

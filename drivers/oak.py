@@ -70,7 +70,7 @@ from typing import Any
 
 import numpy as np
 from hybrid_handeye.drivers.base import Camera, Frame, Intrinsics, camera_keys, camera_settings, intrinsics_from_config
-from hybrid_handeye.drivers.errors import DriverError
+from hybrid_handeye.drivers.errors import DriverError, FrameIntrinsicsMismatch
 from hybrid_handeye.drivers.oak_device import (  # noqa: F401 - the device listing, used through oak too
     OakDevice,
     device_record,
@@ -100,11 +100,6 @@ INTRINSICS_TOLERANCE_PX = 0.5
 # the first frame after the pipeline starts (its own transformation settles the intrinsics): a
 # device's first frames come within about a second; auto exposure may take a few more
 FIRST_FRAME_TIMEOUT_S = 5.0
-
-
-class FrameIntrinsicsMismatch(DriverError):
-    """The intrinsics the driver reports are not those its frames carry
-    (``ImgFrame.getTransformation()``)."""
 
 
 def socket_name(value) -> str:
