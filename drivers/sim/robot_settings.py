@@ -62,36 +62,14 @@ repeatable, and the reported poses stand off the nominal table's forward kinemat
 same joints by the factory calibration, which the solve must tolerate when it checks the arm's
 table (calibrate/bundle/arm_models.py) and models the residual (calibrate/bundle/kinematic.py).
 
-The factory calibration's defaults (:data:`kinematics.UR_FACTORY_CALIBRATION`) are sized by
-three published real calibrations (a UR10 and two UR10e, tests/support/factory_calibrations.py,
-stored in an odd parametrisation: d2/d3 of hundreds of metres that cancel, large compensating
-zero offsets). Measured as the solve does (:func:`calibrate.bundle.arm_models.consistency`: the
-joints through the nominal table against the reported poses, up to one constant base transform;
-60 poses over +-S rad of every joint about the session's elbow-up, wrist-down pose), those miss
-by 2.2-3.6 mm / 0.21-0.42 deg at S = 0.3, 4.6-7.1 mm / 0.48-0.82 deg at 0.8 and 6.3-9.7 mm /
-0.60-1.31 deg at 1.5. The defaults' draws on the UR5 (500 arms, measured 2026-12-22) miss by,
-median [10-90 %], 2.7 [1.5-4.5] mm / 0.28 [0.16-0.45] deg at S = 0.3, 6.1 [3.7-10.6] mm / 0.68
-[0.39-1.05] deg at 0.8 and 8.1 [5.2-13.3] mm / 0.92 [0.60-1.37] deg at 1.5. The miss in mm grows
-with the arm's reach: a UR10's draws (200) miss by 3.4, 7.8 and 10.9 mm (the real UR10's 3.3-3.8,
-7.6-8.6, 10.4), the same in degrees. The solve's table check (25 mm / 3 deg) takes every UR5
-draw over +-1.5 rad of every joint and 97.5 % of the UR10's (all over +-0.8); a hand-eye
-session's joints span a fraction of that.
-
-The residual's defaults aim at a factory-calibrated UR5: laser-tracker calibration studies of
-6-axis arms find DH length errors of tenths of a millimetre and joint zero errors of hundredths
-of a degree after calibration. With these defaults the TCP position error (reported minus true)
-is 0.75 mm RMS in expectation over arms and the workspace (sqrt(12) x 0.2 = 0.69 mm from the
-lengths, 0.28 mm from the zero offsets, 0.11 mm from the twists), 0.2-1 mm RMS for one drawn arm,
-and the orientation error about 0.055 deg. The reading noise is encoder quantisation and jitter,
-far below the UR5's 0.1 mm repeatability. A constant part of this error (a tool-flange or base
-offset) is indistinguishable from the hand-eye transforms: a calibration on a real cell absorbs
-it, and so it does here.
+How the defaults were sized (published real calibrations, measured misses) is in
+docs/ACQUISITION.md, "The simulated arm's error".
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, make_dataclass
 
 from hybrid_handeye.drivers.errors import DriverError
 from hybrid_handeye.drivers.sim.clock import CLOCKS
@@ -104,26 +82,28 @@ from hybrid_handeye.ur_arms import known_arm
 DEFAULT_START_JOINTS = (0.0, -1.9, 1.9, -1.571, -1.571, 0.0)
 
 
-@dataclass(frozen=True)
-class KinematicErrorSettings:
-    """``robot.sim.kinematic_error``: the true arm's departure from the controller's calibrated
-    DH table (the factory calibration's residual)."""
+def _dh_delta_settings(name: str, section: str, doc: str, sigmas: ArmError) -> type:
+    """A settings class for a DH-delta section (``robot.sim.<section>``): the sigmas of every DH
+    length, twist and joint zero, and the draw's seed; ``sigmas`` gives its defaults. Both
+    sections have these fields; only their defaults differ."""
+    fields = [
+        ("link_mm", float, setting(round(sigmas.link_m * 1e3, 9), lo=0, hi=50)),
+        ("twist_deg", float, setting(round(math.degrees(sigmas.twist_rad), 9), lo=0, hi=5)),
+        ("joint_zero_deg", float, setting(round(math.degrees(sigmas.joint_zero_rad), 9), lo=0, hi=5)),
+        ("seed", int | None, setting(None, lo=0)),  # None: robot.sim.seed
+    ]
+    cls = make_dataclass(name, fields, frozen=True, namespace={"__doc__": f"``robot.sim.{section}``: {doc}"})
+    cls.__module__ = __name__
+    return cls
 
-    link_mm: float = setting(round(_UR5.link_m * 1e3, 9), lo=0, hi=50)
-    twist_deg: float = setting(round(math.degrees(_UR5.twist_rad), 9), lo=0, hi=5)
-    joint_zero_deg: float = setting(round(math.degrees(_UR5.joint_zero_rad), 9), lo=0, hi=5)
-    seed: int | None = setting(None, lo=0)  # None: robot.sim.seed
 
-
-@dataclass(frozen=True)
-class FactoryCalibrationSettings:
-    """``robot.sim.factory_calibration``: the controller's calibrated table's departure from the
-    nominal one."""
-
-    link_mm: float = setting(round(_FACTORY.link_m * 1e3, 9), lo=0, hi=50)
-    twist_deg: float = setting(round(math.degrees(_FACTORY.twist_rad), 9), lo=0, hi=5)
-    joint_zero_deg: float = setting(round(math.degrees(_FACTORY.joint_zero_rad), 9), lo=0, hi=5)
-    seed: int | None = setting(None, lo=0)  # None: robot.sim.seed
+KinematicErrorSettings = _dh_delta_settings(
+    "KinematicErrorSettings", "kinematic_error",
+    "the true arm's departure from the controller's calibrated DH table (the factory calibration's residual).",
+    _UR5)
+FactoryCalibrationSettings = _dh_delta_settings(
+    "FactoryCalibrationSettings", "factory_calibration",
+    "the controller's calibrated table's departure from the nominal one.", _FACTORY)
 
 
 @dataclass(frozen=True)
@@ -176,7 +156,7 @@ class SimMotionSettings:
         return _draw_seed(self.factory_calibration, self.seed)
 
 
-def _dh_sigmas(section: KinematicErrorSettings | FactoryCalibrationSettings | None) -> dict[str, float]:
+def _dh_sigmas(section) -> dict[str, float]:
     """A DH-delta section's sigmas as :class:`ArmError` fields in SI units (zero when null)."""
     if section is None:
         return {"link_m": 0.0, "twist_rad": 0.0, "joint_zero_rad": 0.0}
@@ -184,7 +164,7 @@ def _dh_sigmas(section: KinematicErrorSettings | FactoryCalibrationSettings | No
             "joint_zero_rad": math.radians(section.joint_zero_deg)}
 
 
-def _draw_seed(section: KinematicErrorSettings | FactoryCalibrationSettings | None, seed: int) -> int:
+def _draw_seed(section, seed: int) -> int:
     """The seed of a DH-delta section's draw: its own, else ``robot.sim.seed``."""
     return seed if section is None or section.seed is None else section.seed
 
