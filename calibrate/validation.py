@@ -1,0 +1,281 @@
+"""Held-out prediction: how well a calibration predicts views the solve never saw.
+
+What a user does with a result is predict: given the arm's reported pose, where does the camera
+see the board? Split-half agreement measures spread only (a bias both halves share cancels in
+it); this measures prediction. Given a split of a dataset's samples into training and held-out
+ones (:func:`choose_held_out`):
+
+1. the result comes from the training samples alone (:func:`validate` solves them; or pass a
+   result made from them to :func:`predict_held_out`);
+2. the still board is fitted on the training views with the result's camera poses held fixed:
+   per group ``T_base_board`` (static board), or one ``T_tcp_board`` (board on the tool). A
+   held-out group without training views (leave-one-group-out) gets its board pose from its
+   other held-out views, view by view (leave one out), never from the predicted view itself;
+3. every held-out view's corners are predicted from its reported arm pose and compared with the
+   detected ones: RMS in pixels and in millimetres at the board (each corner's pixel misfit
+   mapped into the board plane through the projection's local 2 x 2 Jacobian);
+4. beside it, what the result's own error model predicts for that RMS: the camera pose's
+   covariance, the arm's estimated pose noise (per tool axis) and the corner noise, propagated
+   to every predicted corner (the fitted board pose's own uncertainty is left out: it rests on
+   many views). ``ratio`` = measured / predicted: about 1 when the 1-sigma is honest.
+
+Uses the image-level solve's own camera model (``calibrate.bundle.camera``) and board geometry.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
+
+import numpy as np
+from hybrid_handeye import transforms as tf
+from hybrid_handeye.calibrate.bundle.camera import project_points
+from hybrid_handeye.calibrate.errors import CalibrationInputError
+
+STEP = 1e-6  # metres / radians: the central differences' step
+MIN_TRAINING_PER_GROUP = 2  # a group keeps at least this many training samples
+
+
+@dataclass(frozen=True)
+class Split:
+    """Sample numbers: the solve's and the held-out ones (disjoint)."""
+
+    training: frozenset[int]
+    held_out: frozenset[int]
+
+
+@dataclass(frozen=True)
+class CameraPrediction:
+    camera: str
+    views: int  # held-out views predicted
+    corners: int
+    rms_px: float  # RMS over corners of |detected - predicted| (pixels)
+    rms_mm: float  # the same misfit in the board plane (millimetres)
+    predicted_rms_px: float | None  # what the result's error model predicts for rms_px (None: no covariance)
+    predicted_rms_mm: float | None
+
+    @property
+    def ratio(self) -> float | None:
+        """Measured over predicted RMS (px): about 1 when the 1-sigma is honest."""
+        return None if not self.predicted_rms_px else self.rms_px / self.predicted_rms_px
+
+
+@dataclass(frozen=True)
+class Validation:
+    training: tuple[int, ...]
+    held_out: tuple[int, ...]
+    cameras: Mapping[str, CameraPrediction]
+    unpredicted: int = 0  # held-out views with no board pose to predict from
+
+    def to_dict(self) -> dict:
+        """The ``validation:`` section of calibration.yaml."""
+        def r(v, n=4):
+            return None if v is None else round(float(v), n)
+
+        return {"held_out_samples": list(self.held_out), "training_samples": len(self.training),
+                "unpredicted_views": int(self.unpredicted),
+                "cameras": {c.camera: {"views": c.views, "corners": c.corners, "rms_px": r(c.rms_px),
+                                       "rms_mm": r(c.rms_mm), "predicted_rms_px": r(c.predicted_rms_px),
+                                       "predicted_rms_mm": r(c.predicted_rms_mm), "ratio": r(c.ratio, 3)}
+                            for c in self.cameras.values()}}
+
+
+def choose_held_out(dataset, k: int, seed: int = 0) -> Split:
+    """``k`` held-out samples spread over the groups (round robin over the groups in a seeded
+    order, random samples within each), every group keeping at least
+    :data:`MIN_TRAINING_PER_GROUP` training samples; deterministic for a seed."""
+    by_group: dict[int, list[int]] = {}
+    for s, (g, _) in sorted(dataset.samples.items()):
+        by_group.setdefault(int(g), []).append(int(s))
+    spare = sum(max(len(v) - MIN_TRAINING_PER_GROUP, 0) for v in by_group.values())
+    if not 1 <= k <= spare:
+        raise CalibrationInputError(
+            f"--validate {k}: choose between 1 and {spare} held-out samples (the {len(dataset.samples)} samples "
+            f"in {len(by_group)} group(s) must keep at least {MIN_TRAINING_PER_GROUP} per group for the solve).")
+    rng = np.random.default_rng(seed)
+    pools = {g: list(rng.permutation(v)) for g, v in by_group.items()}
+    order = list(rng.permutation(sorted(pools)))
+    held: list[int] = []
+    while len(held) < k:
+        for g in order:
+            if len(held) < k and len(pools[g]) > MIN_TRAINING_PER_GROUP:
+                held.append(int(pools[g].pop()))
+    return Split(training=frozenset(dataset.samples) - frozenset(held), held_out=frozenset(held))
+
+
+def subset(dataset, samples) -> object:
+    """The dataset restricted to ``samples`` (views, poses and joints)."""
+    keep = set(samples)
+    return replace(dataset, views=[v for v in dataset.views if v.sample in keep],
+                   samples={s: dataset.samples[s] for s in keep if s in dataset.samples},
+                   joints={s: q for s, q in dataset.joints.items() if s in keep})
+
+
+def validate(dataset, split: Split, solve: Callable, board_mount: str = "static") -> tuple[object, Validation]:
+    """``(result, validation)``: ``solve`` (a Dataset -> CalibrationResult) on the training samples
+    only, then :func:`predict_held_out`."""
+    result = solve(subset(dataset, split.training))
+    return result, predict_held_out(dataset, split, result, board_mount)
+
+
+# ------------------------------------------------------------------------------------ the prediction
+@dataclass(frozen=True)
+class _Ctx:
+    """What every view's prediction needs: the board, the result's cameras, noise and intrinsics."""
+
+    board: object  # BoardSpec
+    P: np.ndarray  # (N, 3) corner points, board frame, at the result's board scale
+    mounts: Mapping[str, str]
+    poses: Mapping[str, np.ndarray]  # T_tcp_cam / T_base_cam
+    cov: Mapping[str, np.ndarray | None]  # 6x6 [dt, dphi] per camera
+    intr: Mapping[str, object]
+    corner_px: float | None  # corner noise (1-sigma per image axis)
+    arm_sigma: np.ndarray  # (6,) per tool axis [t (m), phi (rad)]; zeros: exact
+    board_mount: str
+
+
+def _context(dataset, result, board_mount: str) -> _Ctx:
+    from hybrid_handeye.calibrate.board import object_points
+    from hybrid_handeye.recordings.rig import parse_intrinsics
+
+    scale = (result.extra.get("board_scale_by_arm_motion") or {}).get("factor", 1.0)
+    _, P = object_points(dataset.board)
+    noise = result.extra.get("noise") or {}
+    st = noise.get("robot_translation_mm_tool_xyz") or [noise.get("robot_translation_mm", 0.0)] * 3
+    sr = noise.get("robot_rotation_deg_tool_xyz") or [noise.get("robot_rotation_deg", 0.0)] * 3
+    corner = result.extra.get("pixel_noise_px", noise.get("pixel_px"))
+    cams = {n: c for n, c in result.cameras.items() if n in dataset.cameras}
+    return _Ctx(board=dataset.board, P=P * float(scale), mounts={n: c.mount for n, c in cams.items()},
+                poses={n: np.asarray(c.T, dtype=float) for n, c in cams.items()},
+                cov={n: None if c.covariance is None else np.asarray(c.covariance, dtype=float)
+                     for n, c in cams.items()},
+                intr={n: parse_intrinsics(c.intrinsics, f"result camera '{n}'") if c.intrinsics
+                      else dataset.cameras[n].intrinsics for n, c in cams.items()},
+                corner_px=None if corner is None else float(corner),
+                arm_sigma=np.r_[np.asarray(st, float) * 1e-3, np.radians(np.asarray(sr, float))],
+                board_mount=board_mount)
+
+
+def _left(ctx: _Ctx, view, T_cam_parent: np.ndarray | None = None, A: np.ndarray | None = None) -> np.ndarray:
+    """``L`` with ``T_cam_board = L @ W`` (W: T_base_board for a static board, T_tcp_board on the tool)."""
+    Tc = ctx.poses[view.camera] if T_cam_parent is None else T_cam_parent
+    A = view.T_base_tcp if A is None else A
+    if ctx.board_mount == "tool":
+        return tf.inv_T(Tc) @ A
+    if ctx.mounts[view.camera] == "wrist":
+        return tf.inv_T(Tc) @ tf.inv_T(A)
+    return tf.inv_T(Tc)
+
+
+def _project(ctx: _Ctx, view, T_cam_board: np.ndarray, P: np.ndarray | None = None) -> np.ndarray:
+    i = ctx.intr[view.camera]
+    return project_points(T_cam_board, ctx.P[view.corner_ids] if P is None else P, i.K, i.dist)
+
+
+def _fit_board(ctx: _Ctx, views) -> np.ndarray | None:
+    """Least-squares ``W`` (4x4) the ``views`` agree on, cameras and arm poses held fixed (Huber
+    at 1 px); None when no view has a PnP pose to start from."""
+    from hybrid_handeye.calibrate.detect import estimate_pose
+    from hybrid_handeye.recordings.model import Detection
+    from scipy.optimize import least_squares
+
+    Ls = [_left(ctx, v) for v in views]
+    W0 = None
+    for L, v in zip(Ls, views):
+        i = ctx.intr[v.camera]
+        r = estimate_pose(Detection(corner_ids=v.corner_ids, corners_px=v.corners_px), ctx.board, i.K, i.dist)
+        if r is not None:
+            W0 = tf.inv_T(L) @ r[0]
+            break
+    if W0 is None:
+        return None
+
+    def W_of(x):
+        return tf.make_T(tf.exp_so3(x[3:]) @ W0[:3, :3], W0[:3, 3] + x[:3])
+
+    def residuals(x):
+        W = W_of(x)
+        return np.concatenate([(_project(ctx, v, L @ W) - v.corners_px).ravel() for L, v in zip(Ls, views)])
+
+    return W_of(least_squares(residuals, np.zeros(6), loss="huber", f_scale=1.0).x)
+
+
+def _perturbed(T: np.ndarray, k: int, h: float, right: bool) -> np.ndarray:
+    """``T`` moved by ``h`` along [dt, dphi]_k: left (the camera covariance's convention: t + dt,
+    exp(dphi) R) or right (the arm's noise per tool axis: A @ [exp(dphi), dt])."""
+    d = np.zeros(6)
+    d[k] = h
+    if right:
+        return T @ tf.make_T(tf.exp_so3(d[3:]), d[:3])
+    return tf.make_T(tf.exp_so3(d[3:]) @ T[:3, :3], T[:3, 3] + d[:3])
+
+
+def _jacobian(f: Callable[[int, float], np.ndarray]) -> np.ndarray:
+    """(N, 2, 6) central differences of ``f(k, h)`` -> (N, 2) pixels."""
+    return np.stack([(f(k, STEP) - f(k, -STEP)) / (2 * STEP) for k in range(6)], axis=-1)
+
+
+def _view_terms(ctx: _Ctx, view, W: np.ndarray):
+    """Per corner of one view: squared misfit (px^2, mm^2) and the model's predicted mean square
+    (px^2, mm^2; nan without a camera covariance)."""
+    Tc, A = ctx.poses[view.camera], view.T_base_tcp
+    T_cb = _left(ctx, view) @ W
+    P = ctx.P[view.corner_ids]
+    e = view.corners_px - _project(ctx, view, T_cb, P)
+    Jb = np.stack([(_project(ctx, view, T_cb, P + STEP * ax) - _project(ctx, view, T_cb, P - STEP * ax)) / (2 * STEP)
+                   for ax in np.eye(3)[:2]], axis=-1)  # (N, 2, 2): pixels per metre in the board plane
+    Jb_inv = np.linalg.inv(Jb)
+    d_mm = np.einsum("nij,nj->ni", Jb_inv, e) * 1e3
+    cov = ctx.cov[view.camera]
+    if cov is None or ctx.corner_px is None:
+        nan = np.full(len(e), np.nan)
+        return np.sum(e ** 2, 1), np.sum(d_mm ** 2, 1), nan, nan
+    Jc = _jacobian(lambda k, h: _project(ctx, view, _left(ctx, view, T_cam_parent=_perturbed(Tc, k, h, False)) @ W, P))
+    C = np.einsum("nik,kl,njl->nij", Jc, cov, Jc) + ctx.corner_px ** 2 * np.eye(2)
+    if np.any(ctx.arm_sigma > 0) and (ctx.board_mount == "tool" or ctx.mounts[view.camera] == "wrist"):
+        Ja = _jacobian(lambda k, h: _project(ctx, view, _left(ctx, view, A=_perturbed(A, k, h, True)) @ W, P))
+        C = C + np.einsum("nik,k,njk->nij", Ja, ctx.arm_sigma ** 2, Ja)
+    C_mm = np.einsum("nik,nkl,njl->nij", Jb_inv, C, Jb_inv) * 1e6
+    return (np.sum(e ** 2, 1), np.sum(d_mm ** 2, 1), np.trace(C, axis1=1, axis2=2),
+            np.trace(C_mm, axis1=1, axis2=2))
+
+
+def _board_for(ctx: _Ctx, view, train_views, held_views, fitted: dict) -> np.ndarray | None:
+    """The board pose to predict ``view`` with: fitted on the training views of its group (one
+    ``T_tcp_board`` on the tool); a group the training lacks: on its other held-out views."""
+    key = "tool" if ctx.board_mount == "tool" else int(view.group)
+    if key not in fitted:
+        same = [v for v in train_views if ctx.board_mount == "tool" or int(v.group) == key]
+        fitted[key] = _fit_board(ctx, same) if same else None
+    if fitted[key] is not None or key == "tool":
+        return fitted[key]
+    others = [v for v in held_views if int(v.group) == key and v.sample != view.sample]
+    return _fit_board(ctx, others) if others else None
+
+
+def predict_held_out(dataset, split: Split, result, board_mount: str = "static") -> Validation:
+    """Each held-out view's corners predicted from its reported arm pose, ``result`` (made from
+    ``split.training`` only) and the board fitted on the training views (module docstring)."""
+    ctx = _context(dataset, result, board_mount)
+    usable = [v for v in dataset.views if v.camera in ctx.poses]
+    train = [v for v in usable if v.sample in split.training]
+    held = [v for v in usable if v.sample in split.held_out]
+    fitted: dict = {}
+    per: dict[str, list] = {}
+    unpredicted = 0
+    for v in held:
+        W = _board_for(ctx, v, train, held, fitted)
+        if W is None:
+            unpredicted += 1
+            continue
+        per.setdefault(v.camera, []).append(_view_terms(ctx, v, W))
+    cams = {}
+    for cam, terms in per.items():
+        px2, mm2, ppx2, pmm2 = (np.concatenate([t[i] for t in terms]) for i in range(4))
+        have = bool(np.all(np.isfinite(ppx2)))
+        cams[cam] = CameraPrediction(
+            camera=cam, views=len(terms), corners=int(len(px2)), rms_px=float(np.sqrt(np.mean(px2))),
+            rms_mm=float(np.sqrt(np.mean(mm2))), predicted_rms_px=float(np.sqrt(np.mean(ppx2))) if have else None,
+            predicted_rms_mm=float(np.sqrt(np.mean(pmm2))) if have else None)
+    return Validation(training=tuple(sorted(split.training)), held_out=tuple(sorted(split.held_out)),
+                      cameras=cams, unpredicted=unpredicted)

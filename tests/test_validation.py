@@ -1,0 +1,92 @@
+"""Held-out prediction (calibrate/validation.py): computed only on samples the solve never saw,
+sensitive to a wrong camera pose, and agreeing with what the result's 1-sigma predicts."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hybrid_handeye import transforms as tf
+from hybrid_handeye.calibrate import validation as V
+from hybrid_handeye.calibrate.bundle import BundleOptions
+from hybrid_handeye.calibrate.errors import CalibrationInputError
+from hybrid_handeye.calibrate.pipeline import solve_image_level
+from hybrid_handeye.calibrate.synthetic import simulate
+
+
+def _solve(mount="static"):
+    return lambda d: solve_image_level(d, None, BundleOptions(board_mount=mount, empirical_sigma=False))
+
+
+@pytest.fixture(scope="module")
+def rig():
+    ds, truth = simulate(wrist=1, fixed=1, n_groups=3, per_group=8, noise_px=0.3, rng=3, robot_error_mm=0.5)
+    split = V.choose_held_out(ds, 6, seed=1)
+    result, val = V.validate(ds, split, _solve())
+    return ds, truth, split, result, val
+
+
+def test_held_out_spread_over_groups_and_deterministic():
+    ds, _ = simulate(wrist=1, fixed=0, n_groups=4, per_group=5, rng=2)
+    a, b = V.choose_held_out(ds, 6, seed=7), V.choose_held_out(ds, 6, seed=7)
+    assert a == b and len(a.held_out) == 6 and not (a.training & a.held_out)
+    assert a.training | a.held_out == set(ds.samples)
+    per = [sum(1 for s in a.held_out if ds.samples[s][0] == g) for g in ds.groups()]
+    assert max(per) - min(per) <= 1  # round robin over the groups
+    assert V.choose_held_out(ds, 6, seed=8) != a
+    with pytest.raises(CalibrationInputError, match="between 1 and 12"):
+        V.choose_held_out(ds, 13)  # 4 groups x 5 samples, 2 kept per group: 12 at most
+
+
+def test_honest_one_sigma_predicts_the_held_out_error(rig):
+    _, _, _, _, val = rig
+    assert set(val.cameras) == {"wrist", "fixed"} and val.unpredicted == 0
+    for c in val.cameras.values():
+        assert c.views == 6 and c.corners > 100
+        assert 0.2 < c.rms_px < 1.5 and 0.05 < c.rms_mm < 2.0
+        assert 0.6 < c.ratio < 1.6, c  # simulated noise is what the model assumes
+
+
+def test_poisoned_held_out_samples_do_not_change_the_fit(rig):
+    ds, _, split, result, val = rig
+    rng = np.random.default_rng(0)
+    views = [dataclasses.replace(v, corners_px=v.corners_px + rng.normal(0, 30, v.corners_px.shape),
+                                 T_base_tcp=v.T_base_tcp @ tf.make_T(tf.exp_so3([0.05, 0, 0]), [0.03, 0, 0]))
+             if v.sample in split.held_out else v for v in ds.views]
+    samples = {s: (g, A @ tf.make_T(t=[0.03, 0, 0]) if s in split.held_out else A) for s, (g, A) in ds.samples.items()}
+    poisoned = dataclasses.replace(ds, views=views, samples=samples)
+    result2, val2 = V.validate(poisoned, split, _solve())
+    for cam in result.cameras:
+        np.testing.assert_array_equal(result2.T(cam), result.T(cam))  # the solve never saw them
+    for cam, c in val2.cameras.items():
+        assert c.rms_px > 10 * val.cameras[cam].rms_px  # ... the metric did
+
+
+def test_a_wrong_camera_pose_predicts_clearly_worse(rig):
+    ds, _, split, result, val = rig
+    wrong = dataclasses.replace(result, cameras={
+        n: dataclasses.replace(c, T=c.T @ tf.make_T(tf.exp_so3(np.radians([0.3, 0, 0])), [0.004, 0, 0]))
+        for n, c in result.cameras.items()})
+    bad = V.predict_held_out(ds, split, wrong)
+    for cam, c in bad.cameras.items():
+        assert c.rms_px > 3 * val.cameras[cam].rms_px, (cam, c.rms_px, val.cameras[cam].rms_px)
+        assert c.ratio > 3
+
+
+def test_leave_one_group_out_predicts_from_the_groups_other_views(rig):
+    ds, _, _, result, _ = rig
+    g0 = {s for s, (g, _) in ds.samples.items() if g == 0}
+    split = V.Split(training=frozenset(ds.samples) - g0, held_out=frozenset(g0))
+    res, val = V.validate(ds, split, _solve())
+    assert val.unpredicted == 0 and val.cameras["wrist"].views == len(g0)
+    assert val.cameras["wrist"].rms_px < 1.5
+
+
+def test_board_on_the_tool():
+    ds, _ = simulate(wrist=0, fixed=2, n_groups=2, per_group=8, noise_px=0.3, rng=4, board_mount="tool")
+    split = V.choose_held_out(ds, 4, seed=0)
+    result, val = V.validate(ds, split, _solve("tool"), board_mount="tool")
+    assert set(val.cameras) == set(ds.cameras)
+    for c in val.cameras.values():
+        assert c.views >= 3 and c.rms_px < 1.5 and 0.5 < c.ratio < 2
