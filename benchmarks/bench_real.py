@@ -1,31 +1,36 @@
-"""Real robots, real cameras: repeatability, honesty of the 1-sigma and detection coverage.
+"""Real robots, real cameras: repeatability, held-out prediction, honesty of the 1-sigma, coverage.
 
-No ground truth exists for real data, so per data set (a capture folder) this measures:
+No ground truth exists for real data, so per data set (a capture folder) and camera this measures,
+for ours (the image-level solve, ``auto``; with ``--exact-arm`` also the solve taking the arm's
+poses as exact) and for every OpenCV method -- ``calibrateHandEye`` (Tsai, Park, Horaud, Andreff,
+Daniilidis) and ``calibrateRobotWorldHandEye`` (Shah, Li) on PnP board poses -- on the same splits:
 
-- **repeatability**: the even and the odd samples solved separately; their discrepancy (mm,
-  degrees) against the best of OpenCV's five ``calibrateHandEye`` methods run on PnP board poses
-  of the same two halves (ratio, target <= 1); with ``--splits N`` (default 10) the same over N
-  half-splits (even/odd, then random), as RMS discrepancies (the best OpenCV method over all of
-  them): one split of 10 + 10 samples is a single noisy draw;
-- **honest 1-sigma**: that discrepancy / the halves' combined 1-sigma ``sqrt(s_even^2 +
-  s_odd^2)`` (target <= 2; about 1 when the 1-sigma is honest), the reported one (inflated where
-  the jackknife is significantly larger) and the model's;
+- **repeatability**: over ``--splits`` half-splits (the even/odd one, then random ones), the two
+  halves' solutions' discrepancy (mm, degrees), RMS over the splits;
+- **held-out prediction** (``calibrate/validation.py``): each half's result, the still board
+  fitted on that half's views, predicts the other half's corners from their reported arm poses:
+  RMS in pixels and in mm at the board, over both directions of every split; and, where a set has
+  several groups, leave-one-group-out (the left-out group's board pose from its other views);
+- **honest 1-sigma** (ours): discrepancy / the halves' combined 1-sigma ``sqrt(s_a^2 + s_b^2)``
+  (target 0.5-2), and the held-out RMS / the RMS the result's error model predicts;
 - **coverage**: views our detector finds and the solve uses / views any of OpenCV's detectors
   finds with any of several settings (target 1).
 
-Sets: the shipped ``recordings/samples/ur5_wrist_chessboard`` (wrist camera, static board) and,
-when given (``--abb DIR`` or the environment variable ``HANDEYE_ABB_DIR``), a fixed camera with
-the board on the tool (solved with board mount ``tool``); a set that is not given is reported as
-absent. ``--no-fallbacks`` detects with the configured detector only (the coverage before the
-fallbacks existed).
+The ratio tables give ours / the best OpenCV method per set, the best chosen afterwards (an
+optimistic peer), and their geometric mean over the sets. Sets: the shipped
+``recordings/samples/ur5_wrist_chessboard`` and every ``--data DIR`` (a capture folder, or a
+directory of them; repeatable; ``--abb DIR`` / ``HANDEYE_ABB_DIR`` kept); a set given but absent
+is reported absent. A rig without a wrist camera is solved with the board on the tool. Public
+sets to convert: ``benchmarks/real_sets.py``.
 
-    .venv/bin/python benchmarks/bench_real.py [--abb DIR] [--splits N] [--no-fallbacks] [--workers N]
+    .venv/bin/python benchmarks/bench_real.py [--data DIR ...] [--splits 10] [--raw FILE] [--exact-arm]
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import sys
 import time
@@ -36,6 +41,7 @@ from hybrid_handeye import transforms as tf
 
 UR5 = Path(__file__).resolve().parents[1] / "recordings" / "samples" / "ur5_wrist_chessboard"
 HANDEYE_METHODS = ("TSAI", "PARK", "HORAUD", "ANDREFF", "DANIILIDIS")
+RWHE_METHODS = ("SHAH", "LI")
 
 
 def opencv_finds(path: Path, spec) -> bool:
@@ -64,145 +70,291 @@ def opencv_finds(path: Path, spec) -> bool:
     return False
 
 
-def subset(ds, keep: set):
-    return dataclasses.replace(ds, views=[v for v in ds.views if v.sample in keep],
-                               samples={s: ds.samples[s] for s in keep})
-
-
-def half(ds, parity: int):
-    return subset(ds, {s for s in ds.samples if s % 2 == parity})
-
-
-def splits(ds, n: int, seed: int = 0) -> list[tuple[set, set]]:
+def splits(ds, n: int, seed: int = 0) -> list[tuple[frozenset, frozenset]]:
     """``n`` splits of the samples into two halves: the even and the odd samples first, then
-    random ones (one split is one draw: with 10 samples a half, dropping a single sample moves
-    the discrepancy by tens of per cent, so the ratios are RMS over the splits)."""
+    random ones (one split is one draw, so the figures are RMS over the splits)."""
     samples = sorted(ds.samples)
-    out = [({s for s in samples if s % 2 == 0}, {s for s in samples if s % 2 == 1})]
+    out = [(frozenset(s for s in samples if s % 2 == 0), frozenset(s for s in samples if s % 2 == 1))]
     rng = np.random.default_rng(seed)
     while len(out) < n:
-        a = set(rng.permutation(samples)[: len(samples) // 2].tolist())
-        out.append((a, set(samples) - a))
+        a = frozenset(rng.permutation(samples)[: len(samples) // 2].tolist())
+        out.append((a, frozenset(samples) - a))
     return out
 
 
-def opencv_halves(ds, camera: str, tool: bool, halves: tuple[set, set] | None = None
-                  ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Per OpenCV method, the camera pose from each half (PnP board poses, calibrateHandEye;
-    board on the tool: the eye-to-hand form, arm poses inverted); ``halves`` the two sample sets
-    (default: even and odd)."""
-    import cv2
+def pnp_poses(ds) -> dict[tuple[str, int], np.ndarray]:
+    """PnP T_cam_board per (camera, sample), computed once per set."""
     from hybrid_handeye.calibrate.detect import estimate_pose
     from hybrid_handeye.recordings.model import Detection
 
-    intr = ds.cameras[camera].intrinsics
-    out: dict[str, list] = {m: [] for m in HANDEYE_METHODS}
-    for keep in halves or splits(ds, 1)[0]:
-        A, B = [], []
-        for v in subset(ds, keep).views:
-            r = estimate_pose(Detection(corner_ids=v.corner_ids, corners_px=v.corners_px), ds.board, intr.K, intr.dist)
-            if r is not None:
-                A.append(tf.inv_T(v.T_base_tcp) if tool else v.T_base_tcp)
-                B.append(r[0])
-        for m in HANDEYE_METHODS:
-            R, t = cv2.calibrateHandEye([a[:3, :3] for a in A], [a[:3, 3] for a in A], [b[:3, :3] for b in B],
-                                        [b[:3, 3] for b in B], method=getattr(cv2, f"CALIB_HAND_EYE_{m}"))
-            out[m].append(tf.make_T(R, t.ravel()))
+    out = {}
+    for v in ds.views:
+        intr = ds.cameras[v.camera].intrinsics
+        r = estimate_pose(Detection(corner_ids=v.corner_ids, corners_px=v.corners_px), ds.board, intr.K, intr.dist)
+        if r is not None:
+            out[(v.camera, v.sample)] = r[0]
     return out
 
 
-def measure(name: str, folder: Path, tool: bool, detector_params: dict, workers: int | None,
-            robot_error: bool = True, n_splits: int = 1) -> dict:
+def opencv_solutions(ds, pnp, camera: str, tool: bool, keep) -> dict[str, np.ndarray]:
+    """Per OpenCV method, the camera's pose (T_tcp_cam, or T_base_cam with the board on the tool)
+    from the samples ``keep``."""
+    import cv2
+
+    A, B = [], []
+    for s in sorted(keep):
+        if (camera, s) in pnp:
+            A.append(ds.samples[s][1])
+            B.append(pnp[(camera, s)])
+    out = {}
+    G = [tf.inv_T(a) if tool else a for a in A]  # calibrateHandEye: gripper2base (eye-to-hand: base2gripper)
+    for m in HANDEYE_METHODS:
+        R, t = cv2.calibrateHandEye([g[:3, :3] for g in G], [g[:3, 3] for g in G], [b[:3, :3] for b in B],
+                                    [b[:3, 3] for b in B], method=getattr(cv2, f"CALIB_HAND_EYE_{m}"))
+        out[m.lower()] = tf.make_T(R, t.ravel())
+    # calibrateRobotWorldHandEye: world2cam = gripper2cam . base2gripper . world2base
+    H = [a if tool else tf.inv_T(a) for a in A]
+    for m in RWHE_METHODS:
+        _, _, R, t = cv2.calibrateRobotWorldHandEye([b[:3, :3] for b in B], [b[:3, 3:] for b in B],
+                                                    [h[:3, :3] for h in H], [h[:3, 3:] for h in H],
+                                                    method=getattr(cv2, f"CALIB_ROBOT_WORLD_HAND_EYE_{m}"))
+        out[f"rwhe-{m.lower()}"] = tf.inv_T(tf.make_T(R, t.ravel()))
+    return out
+
+
+def _as_result(camera: str, mount: str, T: np.ndarray, n: int):
+    from hybrid_handeye.calibrate.result import CalibrationResult, CameraResult
+
+    return CalibrationResult(cameras={camera: CameraResult(name=camera, mount=mount, T=T)}, method="opencv",
+                             samples_used=n)
+
+
+def _pred(val, camera: str):
+    c = val.cameras.get(camera)
+    return None if c is None else (c.rms_px, c.rms_mm, c.corners, c.predicted_rms_px, c.predicted_rms_mm)
+
+
+class Tally:
+    """Per (camera, method): the splits' discrepancies and the predictions' squared misfits."""
+
+    def __init__(self):
+        self.rep: dict = {}  # key -> [(mm, deg, d/sig mm, d/sig deg)]
+        self.pred: dict = {}  # (kind, key) -> [(px, mm, corners, predicted px, predicted mm)]
+
+    def add_rep(self, key, T1, T2, s1=None, s2=None):
+        rot, tr = tf.pose_error(T1, T2)
+        z = (None, None)
+        if s1 is not None and s2 is not None and s1.sigma_translation_mm:
+            z = (tr * 1e3 / np.hypot(s1.sigma_translation_mm, s2.sigma_translation_mm),
+                 np.degrees(rot) / np.hypot(s1.sigma_rotation_deg, s2.sigma_rotation_deg))
+        self.rep.setdefault(key, []).append((tr * 1e3, np.degrees(rot), *z))
+
+    def add_pred(self, kind, key, p):
+        if p is not None:
+            self.pred.setdefault((kind, key), []).append(p)
+
+    def summary(self) -> dict:
+        rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if len(v) else None  # noqa: E731
+        out = {}
+        for key, r in self.rep.items():
+            a = np.array([[np.nan if x is None else x for x in row] for row in r], dtype=float)
+            out.setdefault(key, {}).update(rep_mm=rms(a[:, 0]), rep_deg=rms(a[:, 1]),
+                                           z_mm=rms(a[:, 2]) if np.all(np.isfinite(a[:, 2])) else None,
+                                           z_deg=rms(a[:, 3]) if np.all(np.isfinite(a[:, 3])) else None)
+        for (kind, key), p in self.pred.items():
+            px, mm, n = (np.array([q[i] for q in p], dtype=float) for i in range(3))
+            d = {f"{kind}_px": float(np.sqrt(np.sum(px ** 2 * n) / np.sum(n))),
+                 f"{kind}_mm": float(np.sqrt(np.sum(mm ** 2 * n) / np.sum(n)))}
+            if all(q[3] for q in p):
+                pp = np.array([q[3] for q in p], dtype=float)
+                d[f"{kind}_ratio"] = float(np.sqrt(np.sum(px ** 2 * n) / np.sum(pp ** 2 * n)))
+            out.setdefault(key, {}).update(d)
+        return out
+
+
+def _ours(ds, keep, args):
+    from hybrid_handeye.calibrate.pipeline import solve_image_level
+    from hybrid_handeye.calibrate.validation import subset
+
+    return solve_image_level(subset(ds, keep), None, args)
+
+
+def _score_split(ds, pnp, halves, tool, variants, tally):
+    """Both directions of one split, every method: discrepancy and held-out prediction."""
+    from hybrid_handeye.calibrate.validation import Split, predict_held_out
+
+    mount = "tool" if tool else "static"
+    a, b = halves
+    for name, args in variants.items():
+        ra, rb = _ours(ds, a, args), _ours(ds, b, args)
+        for cam in ds.cameras:
+            if cam in ra.cameras and cam in rb.cameras:
+                tally.add_rep((cam, name), ra.T(cam), rb.T(cam), ra.cameras[cam], rb.cameras[cam])
+        for res, (tr, te) in ((ra, (a, b)), (rb, (b, a))):
+            val = predict_held_out(ds, Split(training=tr, held_out=te), res, mount)
+            for cam in ds.cameras:
+                tally.add_pred("pred", (cam, name), _pred(val, cam))
+    for cam, spec in ds.cameras.items():
+        if spec.mount == "fixed" and not tool:
+            continue
+        sa, sb = opencv_solutions(ds, pnp, cam, tool, a), opencv_solutions(ds, pnp, cam, tool, b)
+        for m in sa:
+            tally.add_rep((cam, m), sa[m], sb[m])
+            for T, (tr, te) in ((sa[m], (a, b)), (sb[m], (b, a))):
+                val = predict_held_out(ds, Split(training=tr, held_out=te), _as_result(cam, spec.mount, T, len(tr)),
+                                       mount)
+                tally.add_pred("pred", (cam, m), _pred(val, cam))
+
+
+def _score_logo(ds, pnp, tool, variants, tally):
+    """Leave one group out (sets with several groups): prediction only."""
+    from hybrid_handeye.calibrate.validation import Split, predict_held_out
+
+    mount = "tool" if tool else "static"
+    for g in ds.groups():
+        held = frozenset(s for s, (gg, _) in ds.samples.items() if gg == g)
+        split = Split(training=frozenset(ds.samples) - held, held_out=held)
+        for name, args in variants.items():
+            val = predict_held_out(ds, split, _ours(ds, split.training, args), mount)
+            for cam in ds.cameras:
+                tally.add_pred("logo", (cam, name), _pred(val, cam))
+        for cam, spec in ds.cameras.items():
+            if spec.mount == "fixed" and not tool:
+                continue
+            for m, T in opencv_solutions(ds, pnp, cam, tool, split.training).items():
+                val = predict_held_out(ds, split, _as_result(cam, spec.mount, T, len(split.training)), mount)
+                tally.add_pred("logo", (cam, m), _pred(val, cam))
+
+
+def measure(name: str, folder: Path, a) -> dict:
     from hybrid_handeye.calibrate.bundle import BundleOptions
     from hybrid_handeye.calibrate.dataset import LoadOptions, load_capture_folder
-    from hybrid_handeye.calibrate.pipeline import solve_image_level
 
     t0 = time.perf_counter()
-    ds = load_capture_folder(folder, LoadOptions(detector_params=detector_params, workers=workers))
+    params = {"fallbacks": False} if a.no_fallbacks else {}
+    ds = load_capture_folder(folder, LoadOptions(detector_params=params, workers=a.workers))
     t_detect = time.perf_counter() - t0
-    camera = ds.camera_names()[0]
-    images = sorted((folder / "images" / camera).iterdir())
-    found = {v.sample for v in ds.views}
-    any_cv = sum(1 for p in images if (int(p.stem) in found) or opencv_finds(p, ds.board))
-    args = BundleOptions(board_mount="tool" if tool else "static", robot_error=robot_error)
-    full = solve_image_level(ds, None, args)
-    used = int(full.cameras[camera].extra.get("views_used", len(found)))
-    per = []  # per split: ours (mm, deg), combined 1-sigma (mm, deg), OpenCV {method: (mm, deg)}
-    model = []  # per split: the model's combined 1-sigma (before the jackknife's inflation)
-    inflated = 0  # halves whose 1-sigma the jackknife inflated
-    for halves in splits(ds, n_splits):
-        res = [solve_image_level(subset(ds, h), None, args).cameras[camera] for h in halves]
-        rot, tr = tf.pose_error(res[0].T, res[1].T)
-        sig = (float(np.hypot(res[0].sigma_translation_mm, res[1].sigma_translation_mm)),
-               float(np.hypot(res[0].sigma_rotation_deg, res[1].sigma_rotation_deg)))
-        inflated += sum(any(f["factor"] > 1 for f in r.extra.get("sigma_inflation", {}).values()) for r in res)
-        sm = [r.extra.get("sigma_model", {"translation_mm": r.sigma_translation_mm,
-                                          "rotation_deg": r.sigma_rotation_deg}) for r in res]
-        model.append((float(np.hypot(sm[0]["translation_mm"], sm[1]["translation_mm"])),
-                      float(np.hypot(sm[0]["rotation_deg"], sm[1]["rotation_deg"]))))
-        cv = {m: (tf.pose_error(*Ts)[1] * 1e3, np.degrees(tf.pose_error(*Ts)[0]))
-              for m, Ts in opencv_halves(ds, camera, tool, halves).items()}
-        per.append(((tr * 1e3, np.degrees(rot)), sig, cv))
-    (d_mm, d_deg), (s_mm, s_deg), cv = per[0]
-    best_mm = min(cv, key=lambda m: cv[m][0])
-    best_deg = min(cv, key=lambda m: cv[m][1])
-    rms = lambda v: float(np.sqrt(np.mean(np.square(v))))  # noqa: E731
-    ours = [rms([p[0][i] for p in per]) for i in (0, 1)]
-    cv_rms = {m: [rms([p[2][m][i] for p in per]) for i in (0, 1)] for m in HANDEYE_METHODS}
-    all_mm, all_deg = min(cv_rms, key=lambda m: cv_rms[m][0]), min(cv_rms, key=lambda m: cv_rms[m][1])
-    return {"set": name, "views": len(images), "detected": len(found), "used": used, "any": any_cv,
-            "d_mm": d_mm, "d_deg": d_deg, "s_mm": s_mm, "s_deg": s_deg,
-            "cv_mm": cv[best_mm][0], "cv_mm_by": best_mm.lower(),
-            "cv_deg": cv[best_deg][1], "cv_deg_by": best_deg.lower(), "t_detect": t_detect,
-            "splits": len(per), "ours_rms": ours, "cv_rms": (cv_rms[all_mm][0], cv_rms[all_deg][1]),
-            "cv_rms_by": (all_mm.lower(), all_deg.lower()),
-            "z_rms": [rms([p[0][i] / p[1][i] for p in per]) for i in (0, 1)],
-            "z_model_rms": [rms([p[0][i] / m[i] for p, m in zip(per, model)]) for i in (0, 1)],
-            "inflated": inflated}
+    tool = not any(c.mount == "wrist" for c in ds.cameras.values())
+    variants = {"ours": BundleOptions(board_mount="tool" if tool else "static")}
+    if a.exact_arm:
+        variants["ours, arm exact"] = BundleOptions(board_mount=variants["ours"].board_mount, robot_error=False)
+    found = {(v.camera, v.sample) for v in ds.views}
+    images = [(cam, p) for cam in ds.cameras for p in sorted((folder / "images" / cam).iterdir())]
+    any_cv = sum(1 for cam, p in images if (cam, int(p.stem)) in found or opencv_finds(p, ds.board))
+    full = _ours(ds, set(ds.samples), variants["ours"])
+    used = sum(int(c.extra.get("views_used", 0)) for c in full.cameras.values())
+    pnp = pnp_poses(ds)
+    tally = Tally()
+    for halves in splits(ds, a.splits):
+        _score_split(ds, pnp, halves, tool, variants, tally)
+    if len(ds.groups()) > 1:
+        _score_logo(ds, pnp, tool, variants, tally)
+    return {"set": name, "tool": tool, "samples": len(ds.samples), "images": len(images), "detected": len(found),
+            "used": used, "any": any_cv, "t_detect": round(t_detect, 1), "t_total": round(time.perf_counter() - t0, 1),
+            "splits": a.splits, "groups": len(ds.groups()),
+            "methods": {f"{cam}|{m}": v for (cam, m), v in tally.summary().items()}}
+
+
+def find_sets(a) -> list[tuple[str, Path | None]]:
+    """``(name, folder or None when absent)``: the shipped UR5, then every --data entry."""
+    out = [("ur5_wrist_chessboard", a.ur5 if Path(a.ur5).is_dir() else None)]
+    given = list(a.data or []) + ([a.abb] if a.abb else [])
+    for d in given:
+        d = Path(d)
+        if (d / "rig.yaml").is_file():
+            out.append((d.name, d))
+        elif d.is_dir():
+            out.extend((s.name, s) for s in sorted(d.iterdir()) if (s / "rig.yaml").is_file())
+        else:
+            out.append((d.name, None))
+    seen, uniq = set(), []
+    for n, f in out:
+        key = f.resolve() if f else n
+        if key not in seen:
+            seen.add(key)
+            uniq.append((n, f))
+    return uniq
+
+
+def _best(methods: dict, cam: str, field: str) -> tuple[str, float] | None:
+    vals = [(m.split("|", 1)[1], v[field]) for m, v in methods.items()
+            if m.startswith(cam + "|") and not m.split("|", 1)[1].startswith("ours") and v.get(field) is not None]
+    return min(vals, key=lambda x: x[1]) if vals else None
+
+
+def _num(v, d=2) -> str:
+    return "-" if v is None else f"{v:.{d}f}"
+
+
+def _row(r: dict, cam: str, o: dict, b: dict) -> str:
+    def fmt(f, d=2):
+        return "-" if not b[f] else f"{b[f][1]:.{d}f} ({b[f][0]})"
+
+    def ratio(f):
+        return f"{o[f] / b[f][1]:.2f}" if b[f] and o.get(f) else "-"
+
+    return (f"{r['set']}/{cam} | {r['detected']}/{r['used']}/{r['any']} | {_num(o.get('rep_mm'))} / "
+            f"{_num(o.get('rep_deg'), 3)} | {fmt('rep_mm')} / {fmt('rep_deg', 3)} | {ratio('rep_mm')} / "
+            f"{ratio('rep_deg')} | {_num(o.get('pred_px'))} / {_num(o.get('pred_mm'))} | {fmt('pred_px')} / "
+            f"{fmt('pred_mm')} | {ratio('pred_px')} / {ratio('pred_mm')} | {_num(o.get('z_mm'), 1)} / "
+            f"{_num(o.get('z_deg'), 1)} | {_num(o.get('pred_ratio'))} | {_num(o.get('logo_px'))} / {fmt('logo_px')}")
+
+
+RATIOS = ("rep_mm", "rep_deg", "pred_px", "pred_mm")
+
+
+def print_tables(rows: list[dict], variant: str = "ours") -> None:
+    print(f"\n{variant}: set/camera | views detected/used/any | rep mm / deg | OpenCV best rep mm / deg | "
+          "ratio mm / deg | pred px / mm | OpenCV best pred px / mm | ratio px / mm | d/sig mm / deg | "
+          "pred/model | LOGO px / OpenCV")
+    ratios: dict[str, list[float]] = {f: [] for f in RATIOS}
+    for r in rows:
+        for cam in sorted({k.split("|")[0] for k in r["methods"]}):
+            o = r["methods"].get(f"{cam}|{variant}", {})
+            if not o:
+                continue
+            b = {f: _best(r["methods"], cam, f) for f in RATIOS + ("logo_px",)}
+            for f in RATIOS:
+                if b[f] and o.get(f):
+                    ratios[f].append(o[f] / b[f][1])
+            print(_row(r, cam, o, b))
+    gm = {f: float(np.exp(np.mean(np.log(v)))) for f, v in ratios.items() if v}
+    print(f"geometric mean of {variant} / OpenCV best over the sets: " +
+          ", ".join(f"{f} {v:.2f} (n={len(ratios[f])})" for f, v in gm.items()))
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--ur5", type=Path, default=UR5, help="the UR5 wrist chessboard capture folder")
+    p.add_argument("--data", type=Path, action="append",
+                   help="a capture folder or a directory of capture folders (repeatable)")
     p.add_argument("--abb", type=Path, default=os.environ.get("HANDEYE_ABB_DIR"),
-                   help="the ABB fixed-camera ChArUco capture folder (board on the tool); default $HANDEYE_ABB_DIR")
+                   help="the ABB fixed-camera ChArUco capture folder; default $HANDEYE_ABB_DIR")
+    p.add_argument("--only", action="append", help="measure only this set (name; repeatable)")
     p.add_argument("--no-fallbacks", action="store_true", help="the configured detector only")
-    p.add_argument("--workers", type=int, default=None)
-    p.add_argument("--splits", type=int, default=10,
-                   help="half-splits of the samples (even/odd first, then random; default 10): the ratios "
-                        "over all of them are RMS discrepancies")
-    p.add_argument("--no-robot-error", action="store_true",
-                   help="take the arm's poses as exact (the bundle adjustment before errors in variables)")
+    p.add_argument("--workers", type=int, default=1, help="board detection threads (default 1)")
+    p.add_argument("--splits", type=int, default=10, help="half-splits (even/odd first, then random; default 10)")
+    p.add_argument("--exact-arm", action="store_true", help="also the solve taking the arm's poses as exact")
+    p.add_argument("--raw", type=Path, help="append each set's raw numbers (one JSON line) to this file")
     a = p.parse_args(argv)
-    params = {"fallbacks": False} if a.no_fallbacks else {}
     rows = []
-    for name, folder, tool in (("ur5_wrist_chessboard", a.ur5, False), ("abb_fixed_charuco", a.abb, True)):
-        if folder is None or not Path(folder).is_dir():
-            print(f"{name}: absent (give --abb DIR or set HANDEYE_ABB_DIR)" if name.startswith("abb") else
-                  f"{name}: absent ({folder})")
+    for name, folder in find_sets(a):
+        if a.only and name not in a.only:
             continue
-        rows.append(measure(name, Path(folder), tool, params, a.workers, robot_error=not a.no_robot_error,
-                            n_splits=max(1, a.splits)))
-    cols = ("set", "ours mm", "ours deg", "OpenCV mm", "OpenCV deg", "ratio mm", "ratio deg", "d/sig mm",
-            "d/sig deg", "detected/any", "used/any", "detect s")
-    print(" | ".join(cols))
-    for r in rows:
-        cells = (r["set"], f"{r['d_mm']:.2f}", f"{r['d_deg']:.3f}", f"{r['cv_mm']:.2f} ({r['cv_mm_by']})",
-                 f"{r['cv_deg']:.3f} ({r['cv_deg_by']})", f"{r['d_mm'] / r['cv_mm']:.2f}",
-                 f"{r['d_deg'] / r['cv_deg']:.2f}", f"{r['d_mm'] / r['s_mm']:.1f}", f"{r['d_deg'] / r['s_deg']:.1f}",
-                 f"{r['detected']}/{r['any']} = {r['detected'] / r['any']:.2f}", f"{r['used'] / r['any']:.2f}",
-                 f"{r['t_detect']:.1f}")
-        print(" | ".join(cells))
-    if rows and rows[0]["splits"] > 1:
-        print(f"over {rows[0]['splits']} half-splits (RMS): set | ours mm | ours deg | OpenCV mm | OpenCV deg | "
-              "ratio mm | ratio deg | d/sig mm | d/sig deg | d/model sig mm | d/model sig deg | halves inflated")
-        for r in rows:
-            o, c, by, z, zm = r["ours_rms"], r["cv_rms"], r["cv_rms_by"], r["z_rms"], r["z_model_rms"]
-            print(f"{r['set']} | {o[0]:.2f} | {o[1]:.3f} | {c[0]:.2f} ({by[0]}) | {c[1]:.3f} ({by[1]}) | "
-                  f"{o[0] / c[0]:.2f} | {o[1] / c[1]:.2f} | {z[0]:.2f} | {z[1]:.2f} | {zm[0]:.2f} | {zm[1]:.2f} | "
-                  f"{r['inflated']}/{2 * r['splits']}")
-    print("targets: ratio <= 1 (our halves agree at least as well as OpenCV's best), diff/1-sigma <= 2, "
-          "used/any = 1")
+        if folder is None:
+            print(f"{name}: absent")
+            continue
+        print(f"{name}: measuring ({folder})", flush=True)
+        r = measure(name, folder, a)
+        rows.append(r)
+        if a.raw:
+            with open(a.raw, "a") as f:
+                f.write(json.dumps(r) + "\n")
+        print(f"{name}: done in {r['t_total']} s", flush=True)
+    for variant in ("ours", "ours, arm exact") if a.exact_arm else ("ours",):
+        print_tables(rows, variant)
+    print("targets: repeatability ratio <= 1 per set (geometric mean <= 0.8), held-out prediction ratio <= 1, "
+          "d/sig 0.5-2, pred/model 0.5-2, detected/any = 1")
     return 0
 
 
