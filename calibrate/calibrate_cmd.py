@@ -68,6 +68,12 @@ def add_arguments(parser) -> None:
                           "(default: estimate where the data support it, else consider)")
     img.add_argument("--no-empirical-sigma", action="store_true",
                      help="skip the empirical 1-sigma (a jackknife of the solve) reported beside the model's")
+    img.add_argument("--validate", type=int, default=None, metavar="K",
+                     help="hold K samples out of the solve (spread over the groups) and report how well the result "
+                          "predicts their board corners from their arm poses (px, mm at the board) beside what its "
+                          "1-sigma predicts; the result written is the solve without them")
+    img.add_argument("--validate-seed", type=int, default=None, metavar="N",
+                     help="which samples --validate holds out (default 0; the same seed picks the same samples)")
     img.add_argument("--outlier-factor", type=float, default=None, metavar="F",
                      help="flag views whose RMS exceeds F times the median view RMS (default 3)")
 
@@ -125,7 +131,8 @@ def run(args) -> int:
 
 IMAGE_OPTIONS = ("refine_intrinsics", "board_mount", "workers", "detector_param", "use_recorded_detections",
                  "use_rejected_views", "min_corners", "loss", "loss_scale_px", "no_board_scale_check",
-                 "outlier_factor", "estimate_board_scale", "no_robot_error", "no_empirical_sigma", "kinematics")
+                 "outlier_factor", "estimate_board_scale", "no_robot_error", "no_empirical_sigma", "kinematics",
+                 "validate", "validate_seed")
 
 
 def refuse_image_options(args, path: Path) -> None:
@@ -277,6 +284,25 @@ def summary(result, written: Path) -> str:
     if loop is not None:
         lines.append(f"  residual AXB vs YC: RMS {loop.translation_mm_rms:.3f} mm, {loop.rotation_deg_rms:.4f} deg "
                      f"(max {loop.translation_mm_max:.3f} mm, {loop.rotation_deg_max:.4f} deg)")
+    lines.extend(validation_lines(result.extra.get("validation")))
     for w in result.warnings:
         lines.append(f"  warning: {w}")
     return "\n".join(lines)
+
+
+def validation_lines(val: dict | None) -> list[str]:
+    """The held-out prediction (calibrate.validation) in the summary: per camera, measured RMS
+    beside what the 1-sigma predicts."""
+    if not val:
+        return []
+    out = [f"  held-out prediction ({len(val['held_out_samples'])} samples the solve did not use: "
+           f"{', '.join(map(str, val['held_out_samples']))}):"]
+    for name, c in val["cameras"].items():
+        line = f"    {name:<8} {c['views']} views: RMS {c['rms_px']:.3f} px, {c['rms_mm']:.3f} mm at the board"
+        if c.get("predicted_rms_px") is not None:
+            line += (f"; the 1-sigma predicts {c['predicted_rms_px']:.3f} px, {c['predicted_rms_mm']:.3f} mm "
+                     f"(ratio {c['ratio']:.2f})")
+        out.append(line)
+    if val.get("unpredicted_views"):
+        out.append(f"    {val['unpredicted_views']} held-out view(s) had no board pose to predict from")
+    return out

@@ -40,12 +40,20 @@ def calibrate_path(input_path, out_dir, method: str = "auto", initial_guess=None
     if progress is not None:
         progress.line(f"board found in {len(dataset.views)} views of {len(dataset.samples)} samples")
     opts.frames.check(dataset.cameras)  # before the solve: a typo costs no work
+    full, split = dataset, None
+    if opts.validate:
+        dataset, split = _hold_out(dataset, opts, progress)
     if method == "auto":
         result = solve_image_level(dataset, initial_guess, replace(opts.bundle, min_corners=opts.load.min_corners),
                                    progress)
     else:
         result = solve_pose_level(dataset, method, initial_guess, opts.handeye_method)
     result.extra = {"input": str(input_path), **result.extra}
+    if split is not None:
+        from hybrid_handeye.calibrate.validation import predict_held_out
+
+        mount = opts.bundle.board_mount if method == "auto" else "static"
+        result.extra["validation"] = predict_held_out(full, split, result, mount).to_dict()
     result.warnings = list(dataset.warnings) + list(result.warnings)
     with staged_output(out_dir) as stage:  # swapped in whole: never mixed with an older result
         write_calibration_yaml(result, stage)
@@ -56,6 +64,17 @@ def calibrate_path(input_path, out_dir, method: str = "auto", initial_guess=None
                 progress.line("writing the report")
             write_report(result, dataset, stage, frames=opts.frames)
     return result
+
+
+def _hold_out(dataset, opts, progress):
+    """``(training dataset, split)``: ``opts.validate`` samples held out of the solve (calibrate.validation)."""
+    from hybrid_handeye.calibrate.validation import choose_held_out, subset
+
+    split = choose_held_out(dataset, opts.validate, opts.validate_seed)
+    if progress is not None:
+        progress.line(f"validation: {len(split.held_out)} samples held out of the solve: "
+                      f"{', '.join(map(str, sorted(split.held_out)))}")
+    return subset(dataset, split.training), split
 
 
 def _first(dataset, mount: str) -> str | None:

@@ -161,6 +161,29 @@ def _uncertainty_cells(r: dict) -> list[str]:
 NOISE_HEADER = ["noise level", "estimate", "per tool axis x, y, z"]
 
 
+VALIDATION_HEADER = ["camera", "held-out views", "RMS px", "RMS mm at the board", "1-sigma predicts px",
+                     "1-sigma predicts mm", "ratio"]
+
+
+def _validation_section(data: ReportData) -> Section | None:
+    """``--validate K``: how well the result predicts the samples the solve did not use."""
+    val = data.result.extra.get("validation")
+    if not val:
+        return None
+
+    def f(v, fmt=".3f"):
+        return "-" if v is None else format(v, fmt)
+
+    rows = [[n, str(c["views"]), f(c["rms_px"]), f(c["rms_mm"]), f(c["predicted_rms_px"]), f(c["predicted_rms_mm"]),
+             f(c["ratio"], ".2f")] for n, c in val["cameras"].items()]
+    return Section("validation", "Held-out prediction",
+                   text=f"Samples {', '.join(map(str, val['held_out_samples']))} were left out of the solve; their "
+                        "board corners predicted from their reported arm poses and this result (the board fitted on "
+                        "the other views), against the detected ones, beside what the 1-sigma, the arm's and the "
+                        "corners' noise predict (ratio about 1: the 1-sigma is honest).",
+                   table=(VALIDATION_HEADER, rows))
+
+
 def _noise_section(data: ReportData) -> Section | None:
     """The noise levels the solve rests on, as calibration.yaml's ``noise`` has them."""
     nz = data.noise
@@ -320,7 +343,7 @@ def sections(data: ReportData, figures, export_files) -> list[Section]:
         out.append(Section("uncertainty", "Uncertainty: the model's and the empirical 1-sigma", text=UNCERTAINTY_TEXT,
                            table=(UNCERTAINTY_HEADER, [_uncertainty_cells(r) for r in unc]),
                            items=tuple(disagreement_remarks(data)), warn=True))
-    for extra in (_noise_section(data), _kinematics_section(data)):
+    for extra in (_validation_section(data), _noise_section(data), _kinematics_section(data)):
         if extra is not None:
             out.append(extra)
     if data.intrinsics:

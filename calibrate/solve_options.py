@@ -29,6 +29,8 @@ class SolveOptions:
     handeye_method: str = DEFAULT_HANDEYE_METHOD  # OpenCV's AX = XB method for the two-step solver
     frames: FrameNames = field(default_factory=FrameNames)  # the exports' frame names
     report: bool = True  # also report.html, the figures and the exports
+    validate: int = 0  # samples held out of the solve and predicted from the result (calibrate.validation)
+    validate_seed: int = 0  # which ones: deterministic for a seed
 
     @classmethod
     def from_args(cls, args) -> SolveOptions:
@@ -48,7 +50,8 @@ class SolveOptions:
                                robot_error=not getattr(args, "no_robot_error", False),
                                empirical_sigma=not getattr(args, "no_empirical_sigma", False))
         return cls(load=load, bundle=bundle, frames=FrameNames.parse(getattr(args, "frame_name", None)),
-                   report=not getattr(args, "no_report", False), **given("handeye_method"))
+                   report=not getattr(args, "no_report", False),
+                   **given("handeye_method", "validate", "validate_seed"))
 
 
 _CHECKS = (
@@ -56,6 +59,7 @@ _CHECKS = (
     ("min_corners", "--min-corners", lambda v: v >= 4, "at least 4 (PnP needs four corners)"),
     ("loss_scale_px", "--loss-scale-px", lambda v: v > 0, "a positive number of pixels"),
     ("outlier_factor", "--outlier-factor", lambda v: v > 1, "greater than 1"),
+    ("validate", "--validate", lambda v: v >= 1, "at least 1 held-out sample"),
 )
 
 

@@ -460,3 +460,10 @@ def test_a_capture_folder_with_a_bad_samples_csv_is_a_message(tmp_path, capsys, 
     rc, _, err = _calibrate(capsys, d, "--out", tmp_path / "o")
     assert rc == 2 and says in err and str(d / "samples.csv") in err, err
     assert "integers" not in err and not (tmp_path / "o").exists()
+
+
+def test_validate_on_a_pose_table_is_named(table, tmp_path, capsys):
+    """--validate predicts board corners, which a pose table does not hold: exit 2, nothing written."""
+    _, p = table
+    rc, _, err = _calibrate(capsys, p, "--out", tmp_path / "o", "--validate", "3")
+    assert rc == 2 and "--validate applies to images" in err and not (tmp_path / "o").exists(), err

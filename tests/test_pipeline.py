@@ -195,3 +195,38 @@ def test_rig_camera_without_images_is_named_once_and_the_rest_calibrates(capture
     assert len(about_fixed) == 1 and "has no images in" in about_fixed[0], res.warnings
     r, t = tf.pose_error(res.T("wrist"), truth.cameras["wrist"])
     assert t < 1.5e-3
+
+
+def test_cli_validate_holds_samples_out_and_predicts_them(capture, tmp_path, capsys):
+    """``--validate K``: the K held-out samples never reach the solve; their prediction error is in
+    calibration.yaml, the summary and the report."""
+    root, truth = capture
+    out = tmp_path / "out"
+    assert main(["calibrate", str(root), "--out", str(out), "--validate", "3", "--validate-seed", "2",
+                 "--workers", "2"]) == 0
+    printed = capsys.readouterr().out
+    d = yaml.safe_load((out / "calibration.yaml").read_text())
+    val = d["validation"]
+    held = set(val["held_out_samples"])
+    assert len(held) == 3 and d["samples_used"] == 12 and val["training_samples"] == 12
+    assert not held & {v["sample"] for v in d["view_residuals"]}  # the solve never saw them
+    for cam in ("wrist", "fixed"):
+        c = val["cameras"][cam]
+        assert c["views"] == 3 and 0 < c["rms_px"] < 1.0 and 0 < c["rms_mm"] < 1.0
+        assert c["predicted_rms_px"] > 0 and c["ratio"] == pytest.approx(c["rms_px"] / c["predicted_rms_px"], rel=1e-2)
+    assert "held-out prediction (3 samples" in printed and "the 1-sigma predicts" in printed
+    assert "Held-out prediction" in (out / "report.html").read_text()
+    again = tmp_path / "again"
+    assert main(["calibrate", str(root), "--out", str(again), "--validate", "3", "--validate-seed", "2",
+                 "--workers", "2", "--no-report"]) == 0
+    assert yaml.safe_load((again / "calibration.yaml").read_text())["validation"]["held_out_samples"] == sorted(held)
+
+
+@pytest.mark.parametrize("k, says", [("0", "--validate 0 is not allowed"),
+                                      ("14", "--validate 14: choose between 1 and 9 held-out samples")])
+def test_cli_validate_bad_counts_exit_2(capture, tmp_path, capsys, k, says):
+    root, _ = capture
+    rc = main(["calibrate", str(root), "--out", str(tmp_path / "o"), "--validate", k, "--no-report", "--workers", "2"])
+    err = " ".join(capsys.readouterr().err.split())
+    assert rc == 2 and says in err and "Traceback" not in err, err
+    assert not (tmp_path / "o").exists()
