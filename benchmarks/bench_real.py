@@ -140,6 +140,7 @@ class Tally:
     def __init__(self):
         self.rep: dict = {}  # key -> [(mm, deg, d/sig mm, d/sig deg)]
         self.pred: dict = {}  # (kind, key) -> [(px, mm, corners, predicted px, predicted mm)]
+        self.refused: dict = {}  # variant -> the splits whose halves the solve refused (messages)
 
     def add_rep(self, key, T1, T2, s1=None, s2=None):
         rot, tr = tf.pose_error(T1, T2)
@@ -181,12 +182,17 @@ def _ours(ds, keep, args):
 
 def _score_split(ds, pnp, halves, tool, variants, tally):
     """Both directions of one split, every method: discrepancy and held-out prediction."""
+    from hybrid_handeye.calibrate.errors import CalibrationInputError
     from hybrid_handeye.calibrate.validation import Split, predict_held_out
 
     mount = "tool" if tool else "static"
     a, b = halves
     for name, args in variants.items():
-        ra, rb = _ours(ds, a, args), _ours(ds, b, args)
+        try:
+            ra, rb = _ours(ds, a, args), _ours(ds, b, args)
+        except CalibrationInputError as exc:  # a half the solve refuses: counted, not scored
+            tally.refused.setdefault(name, []).append(str(exc)[:200])
+            continue
         for cam in ds.cameras:
             if cam in ra.cameras and cam in rb.cameras:
                 tally.add_rep((cam, name), ra.T(cam), rb.T(cam), ra.cameras[cam], rb.cameras[cam])
@@ -208,6 +214,7 @@ def _score_split(ds, pnp, halves, tool, variants, tally):
 
 def _score_logo(ds, pnp, tool, variants, tally):
     """Leave one group out (sets with several groups): prediction only."""
+    from hybrid_handeye.calibrate.errors import CalibrationInputError
     from hybrid_handeye.calibrate.validation import Split, predict_held_out
 
     mount = "tool" if tool else "static"
@@ -215,7 +222,11 @@ def _score_logo(ds, pnp, tool, variants, tally):
         held = frozenset(s for s, (gg, _) in ds.samples.items() if gg == g)
         split = Split(training=frozenset(ds.samples) - held, held_out=held)
         for name, args in variants.items():
-            val = predict_held_out(ds, split, _ours(ds, split.training, args), mount)
+            try:
+                val = predict_held_out(ds, split, _ours(ds, split.training, args), mount)
+            except CalibrationInputError as exc:
+                tally.refused.setdefault(name, []).append(str(exc)[:200])
+                continue
             for cam in ds.cameras:
                 tally.add_pred("logo", (cam, name), _pred(val, cam))
         for cam, spec in ds.cameras.items():
@@ -241,8 +252,13 @@ def measure(name: str, folder: Path, a) -> dict:
     found = {(v.camera, v.sample) for v in ds.views}
     images = [(cam, p) for cam in ds.cameras for p in sorted((folder / "images" / cam).iterdir())]
     any_cv = sum(1 for cam, p in images if (cam, int(p.stem)) in found or opencv_finds(p, ds.board))
-    full = _ours(ds, set(ds.samples), variants["ours"])
-    used = sum(int(c.extra.get("views_used", 0)) for c in full.cameras.values())
+    from hybrid_handeye.calibrate.errors import CalibrationInputError
+
+    try:
+        full = _ours(ds, set(ds.samples), variants["ours"])
+        used = sum(int(c.extra.get("views_used", 0)) for c in full.cameras.values())
+    except CalibrationInputError:
+        used = 0
     pnp = pnp_poses(ds)
     tally = Tally()
     for halves in splits(ds, a.splits):
@@ -251,7 +267,7 @@ def measure(name: str, folder: Path, a) -> dict:
         _score_logo(ds, pnp, tool, variants, tally)
     return {"set": name, "tool": tool, "samples": len(ds.samples), "images": len(images), "detected": len(found),
             "used": used, "any": any_cv, "t_detect": round(t_detect, 1), "t_total": round(time.perf_counter() - t0, 1),
-            "splits": a.splits, "groups": len(ds.groups()),
+            "splits": a.splits, "groups": len(ds.groups()), "refused": tally.refused,
             "methods": {f"{cam}|{m}": v for (cam, m), v in tally.summary().items()}}
 
 
@@ -318,6 +334,10 @@ def print_tables(rows: list[dict], variant: str = "ours") -> None:
                 if b[f] and o.get(f):
                     ratios[f].append(o[f] / b[f][1])
             print(_row(r, cam, o, b))
+        refused = (r.get("refused") or {}).get(variant)
+        if refused:
+            print(f"  {r['set']}: the solve refused {len(refused)} of {2 * r['splits']} halves, e.g. "
+                  f"{refused[0][:120]}")
     gm = {f: float(np.exp(np.mean(np.log(v)))) for f, v in ratios.items() if v}
     print(f"geometric mean of {variant} / OpenCV best over the sets: " +
           ", ".join(f"{f} {v:.2f} (n={len(ratios[f])})" for f, v in gm.items()))
@@ -336,9 +356,11 @@ def main(argv=None) -> int:
     p.add_argument("--splits", type=int, default=10, help="half-splits (even/odd first, then random; default 10)")
     p.add_argument("--exact-arm", action="store_true", help="also the solve taking the arm's poses as exact")
     p.add_argument("--raw", type=Path, help="append each set's raw numbers (one JSON line) to this file")
+    p.add_argument("--from-raw", type=Path, action="append", help="print the tables of such a file, measure nothing")
     a = p.parse_args(argv)
-    rows = []
-    for name, folder in find_sets(a):
+    rows = [json.loads(line) for f in a.from_raw or [] for line in f.read_text().splitlines() if line.strip()]
+    rows = list({r["set"]: r for r in rows}.values())  # the last line of a set wins
+    for name, folder in [] if a.from_raw else find_sets(a):
         if a.only and name not in a.only:
             continue
         if folder is None:
