@@ -302,6 +302,8 @@ def validation_lines(val: dict | None) -> list[str]:
         if c.get("predicted_rms_px") is not None:
             line += (f"; the 1-sigma predicts {c['predicted_rms_px']:.3f} px, {c['predicted_rms_mm']:.3f} mm "
                      f"(ratio {c['ratio']:.2f})")
+        if c.get("worst_view"):
+            line += f"; worst: sample {c['worst_view']['sample']} at {c['worst_view']['rms_px']:.3f} px"
         out.append(line)
     if val.get("unpredicted_views"):
         out.append(f"    {val['unpredicted_views']} held-out view(s) had no board pose to predict from")

@@ -53,6 +53,12 @@ class CameraPrediction:
     rms_mm: float  # the same misfit in the board plane (millimetres)
     predicted_rms_px: float | None  # what the result's error model predicts for rms_px (None: no covariance)
     predicted_rms_mm: float | None
+    view_rms_px: tuple[tuple[int, float], ...] = ()  # per held-out view: (sample, RMS px)
+
+    @property
+    def worst(self) -> tuple[int, float] | None:
+        """The held-out view predicted worst: (sample, RMS px)."""
+        return max(self.view_rms_px, key=lambda v: v[1]) if self.view_rms_px else None
 
     @property
     def ratio(self) -> float | None:
@@ -76,7 +82,9 @@ class Validation:
                 "unpredicted_views": int(self.unpredicted),
                 "cameras": {c.camera: {"views": c.views, "corners": c.corners, "rms_px": r(c.rms_px),
                                        "rms_mm": r(c.rms_mm), "predicted_rms_px": r(c.predicted_rms_px),
-                                       "predicted_rms_mm": r(c.predicted_rms_mm), "ratio": r(c.ratio, 3)}
+                                       "predicted_rms_mm": r(c.predicted_rms_mm), "ratio": r(c.ratio, 3),
+                                       "worst_view": None if c.worst is None else
+                                       {"sample": int(c.worst[0]), "rms_px": r(c.worst[1])}}
                             for c in self.cameras.values()}}
 
 
@@ -268,14 +276,15 @@ def predict_held_out(dataset, split: Split, result, board_mount: str = "static")
         if W is None:
             unpredicted += 1
             continue
-        per.setdefault(v.camera, []).append(_view_terms(ctx, v, W))
+        per.setdefault(v.camera, []).append((int(v.sample), *_view_terms(ctx, v, W)))
     cams = {}
     for cam, terms in per.items():
-        px2, mm2, ppx2, pmm2 = (np.concatenate([t[i] for t in terms]) for i in range(4))
+        px2, mm2, ppx2, pmm2 = (np.concatenate([t[i] for t in terms]) for i in range(1, 5))
         have = bool(np.all(np.isfinite(ppx2)))
         cams[cam] = CameraPrediction(
             camera=cam, views=len(terms), corners=int(len(px2)), rms_px=float(np.sqrt(np.mean(px2))),
             rms_mm=float(np.sqrt(np.mean(mm2))), predicted_rms_px=float(np.sqrt(np.mean(ppx2))) if have else None,
-            predicted_rms_mm=float(np.sqrt(np.mean(pmm2))) if have else None)
+            predicted_rms_mm=float(np.sqrt(np.mean(pmm2))) if have else None,
+            view_rms_px=tuple((t[0], float(np.sqrt(np.mean(t[1])))) for t in terms))
     return Validation(training=tuple(sorted(split.training)), held_out=tuple(sorted(split.held_out)),
                       cameras=cams, unpredicted=unpredicted)

@@ -43,7 +43,8 @@ def test_honest_one_sigma_predicts_the_held_out_error(rig):
     _, _, _, _, val = rig
     assert set(val.cameras) == {"wrist", "fixed"} and val.unpredicted == 0
     for c in val.cameras.values():
-        assert c.views == 6 and c.corners > 100
+        assert c.views == 6 and c.corners > 100 and {s for s, _ in c.view_rms_px} == set(rig[2].held_out)
+        assert c.worst[1] == max(r for _, r in c.view_rms_px) >= c.rms_px * 0.5
         assert 0.2 < c.rms_px < 1.5 and 0.05 < c.rms_mm < 2.0
         assert 0.6 < c.ratio < 1.6, c  # simulated noise is what the model assumes
 
@@ -61,6 +62,16 @@ def test_poisoned_held_out_samples_do_not_change_the_fit(rig):
         np.testing.assert_array_equal(result2.T(cam), result.T(cam))  # the solve never saw them
     for cam, c in val2.cameras.items():
         assert c.rms_px > 10 * val.cameras[cam].rms_px  # ... the metric did
+    # one held-out view spoilt: named as the worst, the others predicted as before
+    bad = sorted(split.held_out)[0]
+    one = dataclasses.replace(ds, views=[dataclasses.replace(v, corners_px=v.corners_px + 25.0) if v.sample == bad
+                                         else v for v in ds.views])
+    val3 = V.predict_held_out(one, split, result)
+    assert val3.cameras["wrist"].worst[0] == bad
+    assert dict(val3.cameras["wrist"].view_rms_px)[bad] > 30
+    for s, r in val.cameras["wrist"].view_rms_px:
+        if s != bad:
+            assert dict(val3.cameras["wrist"].view_rms_px)[s] == pytest.approx(r, rel=1e-6)
 
 
 def test_a_wrong_camera_pose_predicts_clearly_worse(rig):
