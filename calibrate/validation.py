@@ -146,7 +146,8 @@ def _context(dataset, result, board_mount: str) -> _Ctx:
     from hybrid_handeye.calibrate.board import object_points
     from hybrid_handeye.recordings.rig import parse_intrinsics
 
-    scale = (result.extra.get("board_scale_by_arm_motion") or {}).get("factor", 1.0)
+    bs = result.extra.get("board_scale_by_arm_motion") or {}
+    scale = bs.get("factor", 1.0) if bs.get("estimated") else 1.0  # else only the check's estimate, not applied
     _, P = object_points(dataset.board)
     noise = result.extra.get("noise") or {}
     st = noise.get("robot_translation_mm_tool_xyz") or [noise.get("robot_translation_mm", 0.0)] * 3

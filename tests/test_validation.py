@@ -85,6 +85,20 @@ def test_a_wrong_camera_pose_predicts_clearly_worse(rig):
         assert c.ratio > 3
 
 
+def test_the_board_scale_check_alone_does_not_rescale_the_prediction(rig):
+    """calibration.yaml's board_scale_by_arm_motion is only the check's estimate unless the solve
+    estimated the scale (--estimate-board-scale): the prediction uses the board the solve used."""
+    ds, _, split, result, val = rig
+    checked = dataclasses.replace(result, extra={**result.extra, "board_scale_by_arm_motion": {"factor": 0.95}})
+    same = V.predict_held_out(ds, split, checked)
+    estimated = dataclasses.replace(result, extra={**result.extra, "board_scale_by_arm_motion":
+                                                   {"factor": 0.95, "estimated": True}})
+    scaled = V.predict_held_out(ds, split, estimated)
+    for cam, c in val.cameras.items():
+        assert same.cameras[cam].rms_px == pytest.approx(c.rms_px, rel=1e-9)
+        assert scaled.cameras[cam].rms_px > 3 * c.rms_px
+
+
 def test_leave_one_group_out_predicts_from_the_groups_other_views(rig):
     ds, _, _, result, _ = rig
     g0 = {s for s, (g, _) in ds.samples.items() if g == 0}
