@@ -1,8 +1,16 @@
-"""The session's guard against robot faults: a protective stop or a lost connection pauses the
-session until the fault is cleared (simulated: by itself after ``session.robot_fault_wait_s``;
-real: only once the operator confirms; a fault still there is reported and waited for again), then
-the read, move, reachability query or capture is tried again, at most :data:`MAX_FAULT_RECOVERIES`
-times."""
+"""The session's guard against robot faults, acting on what happened (``RobotFault.kind``):
+
+- a move the controller refused (:class:`drivers.errors.MoveRejected`: its program ended with a
+  runtime error as the move was sent) is skipped with a note and never sent again;
+- a protective stop that ended a move pauses the session until it is cleared, then the arm backs
+  off to where that move started and the pose is skipped with a note (the same move would run into
+  whatever stopped it);
+- a stop from the pendant, an emergency stop, power off, a lost link or a long data stall pause the
+  session until the fault is cleared (simulated: by itself after ``session.robot_fault_wait_s``;
+  real: only once the operator confirms; a fault still there is reported and waited for again),
+  then the read, move, reachability query or capture is tried again, at most
+  :data:`MAX_FAULT_RECOVERIES` times (the move was not the cause);
+- a speed slider below 100 % is reported (once per setting) before the next move."""
 
 from __future__ import annotations
 
@@ -11,9 +19,10 @@ from collections.abc import Callable
 import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.acquire.errors import SessionError
-from hybrid_handeye.drivers.errors import DriverError, LimitViolation, RobotFault
+from hybrid_handeye.drivers.errors import DriverError, LimitViolation, MoveRejected, RobotFault
 
 MAX_FAULT_RECOVERIES = 3  # per move
+FULL_SPEED = 0.995  # a speed slider at or above this is at 100 %
 
 
 class FaultGuard:
@@ -28,6 +37,7 @@ class FaultGuard:
         self.progress = progress
         self.event = event
         self.sleep = sleep
+        self._slider: float | None = None  # the slider setting last reported
 
     def retry(self, fn: Callable, group: int | None, gave_up: str):
         """``fn()``, recovering from robot faults; ``gave_up`` is the SessionError's message when
@@ -102,23 +112,75 @@ class FaultGuard:
             return False
 
     def move(self, limiter, T: np.ndarray, group: int) -> bool:
-        """Move through ``limiter``, recovering from faults; False when the move was given up."""
+        """Move through ``limiter``, acting on what stops it (the module docstring); False when
+        the pose was given up."""
+        target = {"target": tf.pose6_from_T(T).tolist()}
         for _ in range(MAX_FAULT_RECOVERIES + 1):
+            self._report_slider(group)
+            start = self._here()
             try:
                 limiter.move_to(T)
                 return True
+            except MoveRejected as exc:
+                self._skip(group, f"the controller refused the move, not sent again: {exc}", target)
+                return False
             except RobotFault as exc:
-                if self.robot_ok():
-                    # connected and no fault: the controller itself refused or aborted the move
-                    self.event("skip", group, str(exc)[:500], {"target": tf.pose6_from_T(T).tolist()})
-                    self.progress(f"  skipped a pose the robot refused: {exc}")
+                if exc.kind == "protective_stop" and exc.sent:
+                    self.recover(exc, group)
+                    self._skip(group, "a protective stop ended the move to this pose: not sent again; "
+                               f"{self._back_off(limiter, start)}", target)
+                    return False
+                if not exc.kind and self.robot_ok():
+                    # connected and no fault: the controller itself aborted the move
+                    self._skip(group, f"the robot did not complete the move: {exc}", target)
                     return False
                 self.recover(exc, group)
             except (LimitViolation, DriverError) as exc:
                 # refused by the envelope or by the robot itself (out of reach, a path through a
                 # singularity, the controller's own limits): nothing moved, try the next pose
-                self.event("skip", group, str(exc)[:500], {"target": tf.pose6_from_T(T).tolist()})
-                self.progress(f"  skipped a pose: {exc}")
+                self._skip(group, str(exc), target)
                 return False
-        self.event("skip", group, "gave up a pose after repeated robot faults", {"target": tf.pose6_from_T(T).tolist()})
+        self.event("skip", group, "gave up a pose after repeated robot faults", target)
         return False
+
+    def _skip(self, group: int, why: str, data: dict) -> None:
+        self.event("skip", group, why[:500], data)
+        self.progress(f"  skipped a pose: {why}")
+
+    def _here(self) -> np.ndarray | None:
+        try:
+            return self.robot.state().T_base_tcp
+        except DriverError:
+            return None
+
+    def _back_off(self, limiter, start: np.ndarray | None) -> str:
+        """Back along the stopped move's path to where it started (a pose the arm was at)."""
+        if start is None:
+            return "the arm stays where it stopped"
+        try:
+            limiter.move_to(start)
+        except DriverError as exc:
+            return f"backing off to where the move started failed ({str(exc)[:200]}); the arm stays where it stopped"
+        return "the arm backed off to where the move started"
+
+    def _report_slider(self, group: int) -> None:
+        """Says once per setting that the pendant's speed slider is below 100 % (the driver scales
+        its move deadlines to it; the moves only take longer)."""
+        read = getattr(self.robot, "speed_fraction", None)
+        if read is None:
+            return
+        try:
+            fraction = float(read())
+        except (DriverError, RuntimeError):
+            return
+        if fraction >= FULL_SPEED:
+            self._slider = None
+            return
+        if self._slider is not None and abs(fraction - self._slider) < 0.01:
+            return
+        self._slider = fraction
+        why = (f"the speed slider is at {fraction:.0%}: each move takes {1 / max(fraction, 0.01):.1f} times its "
+               "planned time (the move deadlines follow it); set the slider to 100 % on the teach pendant for the "
+               "planned pace")
+        self.progress(f"  {why}")
+        self.event("note", group, why, {"speed_fraction": fraction})

@@ -132,7 +132,8 @@ def stopped(exc: BaseException, samples: int, path, progress: Callable[[str], No
     interruption notice (Ctrl-C), or returns the error to raise instead of ``exc`` (a user error or
     a full disk that names the samples kept and ``hint(path)``); None: re-raise ``exc`` as it is."""
     if isinstance(exc, KeyboardInterrupt):
-        progress(f"interrupted: {samples} samples are safe in {path}; {hint(path)}")
+        by = f" by {exc}" if str(exc).startswith("SIG") else ""  # acquire.signals.Terminated names its signal
+        progress(f"interrupted{by}: {samples} samples are safe in {path}; {hint(path)}")
         return None
     if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
         return SessionError(f"the disk is full ({exc.filename or path}): the {samples} samples recorded before are "

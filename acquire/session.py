@@ -40,6 +40,7 @@ from hybrid_handeye.acquire.planner import BoardView, Plan, aim_at_board, axis_s
 from hybrid_handeye.acquire.progress import camera_pairs, estimate, estimate_lines, group_title, move_line, plan_lines
 from hybrid_handeye.acquire.resume import Resumed, check_output, read_resume, resume_hint, stopped
 from hybrid_handeye.acquire.settings import acquire_settings, rig_where
+from hybrid_handeye.acquire.signals import as_interrupt
 from hybrid_handeye.acquire.summary import SessionSummary
 from hybrid_handeye.drivers.errors import DriverError
 from hybrid_handeye.recordings.meta import session_meta
@@ -153,6 +154,7 @@ class Session:
             raise SessionError(f"{self.where}: no driver was built for camera '{missing[0]}'.")
         operator = self.operator or getattr(drivers, "operator", None)
         with contextlib.ExitStack() as stack:
+            stack.enter_context(as_interrupt())  # SIGTERM / SIGHUP: as Ctrl-C (stop, finish, --resume)
             stack.enter_context(robot)
             for cam in cameras.values():
                 stack.enter_context(cam)

@@ -8,7 +8,29 @@ class DriverError(Exception):
 
 
 class RobotFault(DriverError):
-    """The robot stopped itself (protective or emergency stop) or lost its connection."""
+    """The robot stopped itself (protective or emergency stop) or lost its connection.
+
+    ``kind`` names what happened, so that a session can act on it: a fault name of the robot's
+    state (``"protective_stop"``, ``"emergency_stop"``, ``"program_stopped"``, ``"power_off"``, ...)
+    or one of :data:`LINK_LOST`, :data:`STALL`, :data:`MODE_WAIT`; ``""`` when the driver cannot
+    tell. ``sent`` is True when the fault ended a move that had been sent (the move may have
+    caused it), False when it was there before anything was sent."""
+
+    def __init__(self, message: str = "", kind: str = "", sent: bool = False):
+        super().__init__(message)
+        self.kind = kind
+        self.sent = sent
+
+
+class MoveRejected(DriverError):
+    """The controller refused a move it was sent (its program ended with a runtime error as the
+    move started, or it would break a safety limit): nothing moved; sending the same move again
+    would be refused again."""
+
+
+LINK_LOST = "link_lost"  # the connection to the controller is gone: reconnect
+STALL = "stall"  # the link is up but no fresh data came for longer than the driver waits
+MODE_WAIT = "mode_wait"  # the arm stayed in a passing mode (booting, releasing brakes) too long
 
 
 class LimitViolation(DriverError):

@@ -45,11 +45,14 @@ import time
 import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.drivers.base import Robot, RobotInfo, RobotState
-from hybrid_handeye.drivers.errors import DriverError, RobotFault
-from hybrid_handeye.drivers.ur_control import ControlProcess
+from hybrid_handeye.drivers.errors import LINK_LOST, MODE_WAIT, STALL, DriverError, MoveRejected, RobotFault
+from hybrid_handeye.drivers.ur_control import ControlProcess, control_flags, in_use_message
+from hybrid_handeye.drivers.ur_identity import robot_info
 from hybrid_handeye.drivers.ur_probe import RTDE_PORT, rtde_controller_version, unreachable_message
 from hybrid_handeye.drivers.ur_safety import (
     FAULT_HELP,
+    PASSING_MODES,
+    ROBOT_MODES,
     dashboard_query,
     fault_from_bits,
     fault_from_robot_mode,
@@ -57,7 +60,7 @@ from hybrid_handeye.drivers.ur_safety import (
     unlock_protective_stop,
 )
 from hybrid_handeye.drivers.ur_settings import DASHBOARD_PORT, URSettings, host_problem
-from hybrid_handeye.drivers.ur_state import ClockWatch, MoveWatch, matrix_to_pose, pose_to_matrix
+from hybrid_handeye.drivers.ur_state import ClockWatch, MoveClock, MoveWatch, matrix_to_pose, pose_to_matrix
 
 __all__ = ["ARRIVED_M", "ARRIVED_RAD", "DASHBOARD_PORT", "FAULT_HELP", "MAX_TOOL_ACCELERATION_M_S2",
            "MAX_TOOL_SPEED_M_S", "RTDE_PORT", "URRobot", "URSettings", "dashboard_query", "fault_from_bits",
@@ -71,8 +74,6 @@ STOP_DECELERATION_M_S2 = 2.0  # stopL after Ctrl-C or a failed wait
 ARRIVED_M = 1e-3  # a move is done when the arm is still within this of the target ...
 ARRIVED_RAD = np.radians(0.25)  # ... and this angle
 PROGRAM_START_S = 5.0  # an uploaded control script must be running within this (ur_rtde's own bound)
-
-REACHABLE_KEPT = 1024  # poses the driver remembers the controller called reachable
 
 class URRobot(Robot):
     """A UR arm over RTDE. ``cfg`` is the rig file's ``robot`` mapping or a :class:`URSettings`;
@@ -90,7 +91,8 @@ class URRobot(Robot):
         self._clock = ClockWatch()
         self._freedrive = False
         self._program_lost = False  # a move was abandoned because the control script stopped
-        self._reachable: set[tuple] = set()  # poses the controller called reachable (bounded)
+        self._version: tuple[int, ...] = ()
+        self.stalls: list[float] = []  # the data stalls waited out (s; the latest 100)
 
     # -- connection --------------------------------------------------------------------------
     def connect(self) -> None:
@@ -98,10 +100,12 @@ class URRobot(Robot):
             return
         version = rtde_controller_version(self.host, self.settings.connect_timeout_s,
                                           data_timeout_s=self._data_timeout())
+        self._version = tuple(version)
         import rtde_receive
 
         try:
-            self._rx = rtde_receive.RTDEReceiveInterface(self.host, self.settings.frequency)
+            self._rx = rtde_receive.RTDEReceiveInterface(self.host, self.settings.frequency, [], False,
+                                                         self.settings.upper_range_registers)
         except RuntimeError as exc:
             self._rx = None
             raise DriverError(f"{unreachable_message(self.host, RTDE_PORT, str(exc).strip())}") from None
@@ -109,7 +113,7 @@ class URRobot(Robot):
             self._reset_staleness()
             if self.control:
                 self._connect_control()
-            self._info = self._read_info(version)
+            self._info = robot_info(self.host, version, self.settings, self._rx, self._ctl)
         except BaseException:
             self.close()
             raise
@@ -119,15 +123,20 @@ class URRobot(Robot):
         if fault is not None:
             raise DriverError(f"connected to the UR controller at {self.host} but it cannot run the control "
                               f"program: {fault_text(fault)}")
+        upper = self.settings.upper_range_registers
         try:
             if self.control_in_process:
                 import rtde_control
 
-                self._ctl = rtde_control.RTDEControlInterface(self.host, self.settings.frequency)
+                self._ctl = rtde_control.RTDEControlInterface(self.host, self.settings.frequency,
+                                                              control_flags(rtde_control, upper))
             else:
-                self._ctl = ControlProcess(self.host, self.settings.frequency)
+                self._ctl = ControlProcess(self.host, self.settings.frequency, upper_range_registers=upper)
         except RuntimeError as exc:
             self._ctl = None
+            in_use = in_use_message(str(exc), self.host, upper)
+            if in_use:
+                raise DriverError(in_use) from None
             fault = self.state().fault
             if fault is not None:
                 raise DriverError(f"could not start the control program on the UR controller at {self.host}: "
@@ -178,7 +187,7 @@ class URRobot(Robot):
                 raise DriverError(unreachable_message(self.host, RTDE_PORT, str(exc).strip())) from None
             if not ok or not self._rx.isConnected():
                 raise RobotFault(f"reconnecting to the UR controller at {self.host} failed; check the "
-                                 "network and that the controller is running, then retry.")
+                                 "network and that the controller is running, then retry.", kind=LINK_LOST)
         # else: the link survived a stall; fresh packages resume on the same connection.
         self._reset_staleness()
         if self._ctl is not None and not self._control_alive():
@@ -221,37 +230,7 @@ class URRobot(Robot):
             time.sleep(0.002)
         raise RobotFault(f"connected to the UR controller at {self.host} but it sends no data "
                          f"(no RTDE package within {self.settings.stale_timeout_s} s). Check that "
-                         "no other client saturates the controller and that RTDE is enabled.")
-
-    def _read_info(self, version) -> RobotInfo:
-        model, serial, polyscope = "UR", "", ""
-        port = self.settings.dashboard_port
-        if port:
-            try:
-                replies = dashboard_query(self.host, ["get robot model", "get serial number", "PolyscopeVersion"],
-                                          int(port), min(1.0, self.settings.connect_timeout_s))
-                model = replies.get("get robot model") or model
-                serial = replies.get("get serial number", "")
-                polyscope = replies.get("PolyscopeVersion", "")
-                if serial.startswith("could not understand"):
-                    serial = ""
-            except OSError:
-                pass
-        offset, known = self.settings.tcp_offset, False
-        if self._ctl is not None:
-            try:
-                offset, known = list(self._ctl.getTCPOffset()), True
-            except RuntimeError:  # the controller did not answer: fall back to the rig file's offset
-                pass
-        offset = tuple(float(v) for v in (offset or [0.0] * 6))
-        return RobotInfo(
-            model=model,
-            controller_version=".".join(str(v) for v in version),
-            serial=serial,
-            tcp_offset=offset,
-            extra={"host": self.host, "control": self._ctl is not None, "tcp_offset_from_controller": known,
-                   "polyscope": polyscope, "rtde_frequency": self.settings.frequency},
-        )
+                         "no other client saturates the controller and that RTDE is enabled.", kind=STALL)
 
     def _require_rx(self):
         if self._rx is None:
@@ -274,25 +253,17 @@ class URRobot(Robot):
         return self._info
 
     def state(self) -> RobotState:
+        """The latest state. A stream that stalls while the link stays up (a loaded machine, a busy
+        controller) is waited out for up to ``stall_timeout_s``: only a lost link or a longer stall
+        raises :class:`RobotFault`."""
         rx = self._require_rx()
-        if not rx.isConnected():
-            if self._ctl is not None:
-                self._drop_control()
-            raise RobotFault(f"lost the RTDE connection to the UR controller at {self.host}: the "
-                             "values it returns are stale. Check the network and the controller, "
-                             "then reconnect.")
-        gone = getattr(self._ctl, "gone", "")  # the control interface's process ended: why
-        if gone:
-            raise RobotFault(f"lost the control connection to the UR controller at {self.host} ({gone}). "
-                             "Check the network and the controller, then reconnect.")
+        self._check_link(rx)
         host_ns = time.time_ns()
         ts = float(rx.getTimestamp())
         lag = self._clock.lag(ts, time.monotonic())
         if lag > self.settings.stale_timeout_s:
-            raise RobotFault(f"the UR controller at {self.host} stopped sending fresh data: its "
-                             f"latest package is {lag:.2f} s old (stale_timeout_s "
-                             f"{self.settings.stale_timeout_s}). The connection is stale; check the "
-                             "network and the controller, then reconnect.")
+            ts = self._wait_out_stall(rx, ts, lag)
+            host_ns = time.time_ns()
         T = pose_to_matrix(rx.getActualTCPPose())
         q = np.asarray(rx.getActualQ(), dtype=float)
         qd = np.asarray(rx.getActualQd(), dtype=float)
@@ -304,12 +275,49 @@ class URRobot(Robot):
         return RobotState(T_base_tcp=T, joints=q, controller_time_s=ts, host_time_ns=host_ns,
                           moving=moving, fault=fault)
 
+    def _check_link(self, rx) -> None:
+        if not rx.isConnected():
+            if self._ctl is not None:
+                self._drop_control()
+            raise RobotFault(f"lost the RTDE connection to the UR controller at {self.host}: the "
+                             "values it returns are stale. Check the network and the controller, "
+                             "then reconnect.", kind=LINK_LOST)
+        gone = getattr(self._ctl, "gone", "")  # the control interface's process ended: why
+        if gone:
+            raise RobotFault(f"lost the control connection to the UR controller at {self.host} ({gone}). "
+                             "Check the network and the controller, then reconnect.", kind=LINK_LOST)
+
+    def _wait_out_stall(self, rx, ts: float, lag: float) -> float:
+        """Waits for a package newer than ``ts`` while the link stays up; its timestamp, or a
+        :class:`RobotFault` (kind ``stall``) after ``stall_timeout_s``."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < self.settings.stall_timeout_s:
+            time.sleep(0.005)
+            self._check_link(rx)  # a drop ends the wait: a lost link, not a stall
+            fresh = float(rx.getTimestamp())
+            if fresh != ts:
+                self.stalls = self.stalls[-99:] + [lag + time.monotonic() - t0]
+                self._clock.lag(fresh, time.monotonic())
+                return fresh
+        raise RobotFault(f"the UR controller at {self.host} sent no fresh data for "
+                         f"{lag + self.settings.stall_timeout_s:.1f} s while the connection stayed up "
+                         f"(stall_timeout_s {self.settings.stall_timeout_s}): the controller or this "
+                         "computer is overloaded, or the network drops packages. Close what loads them, "
+                         "then continue.", kind=STALL)
+
     def check(self) -> RobotState:
-        """The state, raising :class:`RobotFault` if the robot is stopped by a fault."""
+        """The state, raising :class:`RobotFault` (``kind`` the fault) if a fault stops the robot."""
         s = self.state()
         if s.fault is not None:
-            raise RobotFault(f"UR robot at {self.host}: {fault_text(s.fault)}")
+            raise RobotFault(f"UR robot at {self.host}: {fault_text(s.fault)}", kind=s.fault)
         return s
+
+    def speed_fraction(self) -> float:
+        """The speed slider's setting on the pendant (``target_speed_fraction``, 0-1) times the
+        controller's own trajectory scaling (``speed_scaling``): the share of the commanded speed
+        the arm moves at."""
+        rx = self._require_rx()
+        return float(rx.getTargetSpeedFraction()) * float(rx.getSpeedScaling())
 
     def is_steady(self) -> bool:
         if self._ctl is not None:
@@ -325,18 +333,17 @@ class URRobot(Robot):
         ctl = self._require_ctl("moving the arm")
         if self._freedrive:
             raise DriverError("the arm is in freedrive; end freedrive before commanding a move.")
-        self.check()
+        self._wait_for_passing_mode()
+        start = self.check().T_base_tcp
         self._ensure_program()
         try:
             ok = ctl.moveL(pose, float(speed), float(acceleration), True)
         except RuntimeError as exc:
-            self._note_program_lost(ctl, pose)
-            self._raise_after_failed_move(str(exc).strip())
+            self._raise_after_failed_move(str(exc).strip(), start)
         if not ok:
-            self._note_program_lost(ctl, pose)
-            self._raise_after_failed_move("moveL returned False")
+            self._raise_after_failed_move("moveL returned False", start)
         try:
-            self._wait_for_move(np.asarray(T_base_tcp, dtype=float), float(speed), float(acceleration))
+            self._wait_for_move(np.asarray(T_base_tcp, dtype=float), start, float(speed), float(acceleration))
         except BaseException:
             # Ctrl-C, a fault, a lost link or a move that never ends: the arm must not go on by itself
             try:
@@ -346,22 +353,36 @@ class URRobot(Robot):
             raise
         self.check()
 
-    def _wait_for_move(self, T: np.ndarray, speed: float, acceleration: float) -> None:
+    def _wait_for_passing_mode(self) -> None:
+        """Waits while the arm passes through a robot mode on its way to RUNNING (booting after
+        power on, releasing its brakes, a safety confirmation on the pendant): not a fault."""
+        deadline = time.monotonic() + self.settings.mode_wait_s
+        while (mode := int(self._rx.getRobotMode())) in PASSING_MODES:
+            if time.monotonic() > deadline:
+                raise RobotFault(f"the UR robot at {self.host} stayed in robot mode {ROBOT_MODES[mode]} for "
+                                 f"{self.settings.mode_wait_s:g} s (mode_wait_s). Finish what the teach pendant "
+                                 "asks for (power on, brake release, confirm the safety settings), then continue.",
+                                 kind=MODE_WAIT)
+            self.state()  # the link and stall checks
+            time.sleep(0.05)
+
+    def _wait_for_move(self, T: np.ndarray, start: np.ndarray, speed: float, acceleration: float) -> None:
         """Waits (in Python, so Ctrl-C is seen) until the arm is still at ``T``. The move was sent
         asynchronously because ur_rtde's blocking moveL cannot be interrupted and waits forever
         for a move the controller never finishes (a paused program, a popup). Raises
         :class:`RobotFault` on a stop, a lost connection or when the move takes far longer than
-        its speed and acceleration allow (``move_timeout_margin_s`` on top)."""
-        start = self.state().T_base_tcp
+        its speed and acceleration allow at the speed slider's setting (``move_timeout_margin_s``
+        on top), counted in the controller's time, so a stalled stream does not use it up."""
         dist = float(np.linalg.norm(T[:3, 3] - start[:3, 3]))
         angle = float(tf.rotation_angle(T[:3, :3] @ start[:3, :3].T))  # UR reads v and a as rad/s, rad/s^2 for turns
         expected = max(dist, angle) / speed + 2.0 * speed / acceleration
-        deadline = time.monotonic() + 2.0 * expected + self.settings.move_timeout_margin_s
+        clock = MoveClock(2.0 * expected + self.settings.move_timeout_margin_s)
         watch = MoveWatch(self._ctl)
         while True:
             s = self.state()
             if s.fault is not None:
-                raise RobotFault(f"the UR robot at {self.host} stopped mid-move: {fault_text(s.fault)}")
+                raise RobotFault(f"the UR robot at {self.host} stopped mid-move: {fault_text(s.fault)}",
+                                 kind=s.fault, sent=True)
             here = s.T_base_tcp
             if (not s.moving and np.linalg.norm(here[:3, 3] - T[:3, 3]) <= ARRIVED_M
                     and tf.rotation_angle(here[:3, :3] @ T[:3, :3].T) <= ARRIVED_RAD):
@@ -371,11 +392,11 @@ class URRobot(Robot):
                 self._program_lost = abandoned == "the control program stopped"
                 raise RobotFault(f"the UR controller at {self.host} abandoned the move short of the target "
                                  f"({abandoned}). Check the teach pendant for a stopped program or a popup, "
-                                 "then retry.")
-            if time.monotonic() > deadline:
+                                 "then retry.", kind="program_stopped" if self._program_lost else "", sent=True)
+            if clock.over(s.controller_time_s, self.speed_fraction()):
                 raise RobotFault(f"the UR robot at {self.host} did not complete the move within "
-                                 f"{2.0 * expected + self.settings.move_timeout_margin_s:.1f} s (it was stopped). "
-                                 "Check the teach pendant for a paused program or a popup, then retry.")
+                                 f"{clock.describe()} (it was stopped). Check the teach pendant for a paused "
+                                 "program or a popup, then retry.", sent=True)
             time.sleep(0.008)
 
     def _ensure_program(self) -> None:
@@ -398,33 +419,32 @@ class URRobot(Robot):
                              f"restarted ({why}). Check the teach pendant (remote control, popups), then "
                              "reconnect.")
 
-    def _note_program_lost(self, ctl, pose: list) -> None:
-        """A failed moveL ends the control script both when the controller refuses the pose (its
-        runtime error) and when the pendant's stop came between the upload check and the command.
-        When the controller has called this very pose reachable (:meth:`reachable`, which the
-        session asks of each planned pose), it is the stop: the ``program_stopped`` fault (a
-        pause), not a refused pose (skipped)."""
-        try:
-            if tuple(pose) in self._reachable and not ctl.isProgramRunning():
-                self._program_lost = True
-        except RuntimeError:
-            pass
-
-    def _raise_after_failed_move(self, why: str):
-        # The safety words may take a packet or two to arrive after the stop; a stopped program
-        # alone (an emergency stop ends it too) is the answer only when no safety fault follows.
+    def _raise_after_failed_move(self, why: str, start: np.ndarray):
+        """The controller did not take the move. A safety fault seen within 0.2 s (the safety words
+        may take a package or two to arrive) is the answer; else a control program that ended while
+        the arm stayed where it was is the controller refusing the move (its runtime error: a target
+        or a path it cannot follow): :class:`MoveRejected`, never sent again as it is."""
         deadline = time.monotonic() + 0.2
-        fault = None
-        while time.monotonic() < deadline:
-            s = self.state()
-            fault = s.fault
-            if fault and fault != "program_stopped":
-                break
+        s = self.state()
+        while not s.fault and time.monotonic() < deadline:
             time.sleep(0.01)
-        if fault:
-            raise RobotFault(f"the UR robot at {self.host} stopped mid-move: {fault_text(fault)}")
+            s = self.state()
+        if s.fault:
+            raise RobotFault(f"the UR robot at {self.host} stopped as the move was sent: {fault_text(s.fault)}",
+                             kind=s.fault, sent=True)
+        stayed = float(np.linalg.norm(s.T_base_tcp[:3, 3] - start[:3, 3])) <= ARRIVED_M and not s.moving
+        running = self._ctl.isProgramRunning() if hasattr(self._ctl, "isProgramRunning") else True
+        if stayed and not running:
+            raise MoveRejected(f"the UR controller at {self.host} refused the move ({why}): its control program "
+                               "ended as the move was sent, as it does on a runtime error (a target or a path it "
+                               "cannot follow: out of reach, through a singularity, past a joint limit). Nothing "
+                               "moved; the pose is not sent again. The pendant's log names the error.")
+        if not running:
+            self._program_lost = True
+            raise RobotFault(f"the UR robot at {self.host} did not complete the move: {fault_text('program_stopped')}",
+                             kind="program_stopped", sent=True)
         raise RobotFault(f"the UR robot at {self.host} did not complete the move ({why}). Check "
-                         "the teach pendant for a popup or a stopped program, then retry.")
+                         "the teach pendant for a popup or a stopped program, then retry.", sent=True)
 
     def reachable(self, T_base_tcp: np.ndarray) -> bool | None:
         """Whether the controller can reach ``T_base_tcp`` inside its own safety settings
@@ -438,12 +458,7 @@ class URRobot(Robot):
             return None
         self._ensure_program()
         try:
-            ok = bool(self._ctl.isPoseWithinSafetyLimits(pose))
-            if ok:
-                if len(self._reachable) >= REACHABLE_KEPT:
-                    self._reachable.clear()
-                self._reachable.add(tuple(pose))
-            return ok
+            return bool(self._ctl.isPoseWithinSafetyLimits(pose))
         except RuntimeError as exc:
             raise RobotFault(f"could not ask the UR controller at {self.host} whether a pose is reachable "
                              f"({str(exc).strip()}); check the connection and the teach pendant, then "

@@ -17,7 +17,7 @@ The child (``python -m hybrid_handeye.drivers.ur_control``) holds one ``RTDECont
 and answers calls over a socket pair. Between calls it watches ``isConnected()`` every
 millisecond and exits at once (without running ur_rtde's destructor) when the link is gone,
 before ur_rtde's reconnect gets to stop the program; it also exits without destructors when the
-parent goes away, and ignores Ctrl-C (the driver stops the arm after it). The parent sees a dead
+parent goes away, and ignores Ctrl-C, SIGTERM and SIGHUP (the driver stops the arm after them). The parent sees a dead
 child as a lost control link (:class:`ControlLinkLost`, a :class:`drivers.errors.RobotFault`); a
 new connection is a new child. The UR driver never calls ``reconnect()`` on a control interface
 for the same reason.
@@ -41,6 +41,30 @@ METHODS = ("moveL", "stopL", "isSteady", "isProgramRunning", "reuploadScript", "
 CALL_TIMEOUT_S = 10.0  # every call the driver makes answers in milliseconds on a live link
 START_TIMEOUT_S = 30.0  # ur_rtde's constructor: connect, upload, up to 5 s for the program to run
 LINK_LOST = 3  # the child's exit status when the interface reported the link lost
+# what ur_rtde 1.6.5 raises when the controller answers IN_USE for an input register it asks for
+IN_USE_TEXT = "RTDE input registers are already in use"
+
+
+def control_flags(rtde_control, upper_range_registers: bool) -> int:
+    """``RTDEControlInterface``'s flags: its default (upload the control script), plus
+    ``FLAG_UPPER_RANGE_REGISTERS`` (ur_rtde then uses input registers 24-47) when asked."""
+    cls = rtde_control.RTDEControlInterface
+    flags = int(cls.FLAGS_DEFAULT)
+    return flags | int(cls.FLAG_UPPER_RANGE_REGISTERS) if upper_range_registers else flags
+
+
+def in_use_message(error: str, host: str, upper_range_registers: bool) -> str:
+    """The user's message when ur_rtde's error says the controller answered ``IN_USE`` for an
+    RTDE input register (else "")."""
+    if IN_USE_TEXT not in error:
+        return ""
+    which = "24-47 (robot.upper_range_registers: true)" if upper_range_registers else "0-23"
+    fix = ("free them there, or set 'upper_range_registers: false' under robot to use the lower range"
+           if upper_range_registers else "disable that unit or stop the other client, or set "
+           "'upper_range_registers: true' under robot in the rig file so ur_rtde uses registers 24-47")
+    return (f"the UR controller at {host} answered IN_USE for an RTDE input register ur_rtde's control "
+            f"program needs (registers {which}): an EtherNet/IP, PROFINET or MODBUS unit configured on the "
+            f"robot, or another RTDE client, holds it. On the pendant (Installation > Fieldbus) {fix}.")
 
 
 class ControlLinkLost(RobotFault):
@@ -70,7 +94,8 @@ class ControlProcess:
     message is ur_rtde's); a call raises ``RuntimeError`` when ur_rtde raises and
     :class:`ControlLinkLost` when the child is gone or does not answer in time."""
 
-    def __init__(self, host: str, frequency: float = -1.0, start_timeout_s: float = START_TIMEOUT_S):
+    def __init__(self, host: str, frequency: float = -1.0, start_timeout_s: float = START_TIMEOUT_S,
+                 upper_range_registers: bool = False):
         self.host = host
         self._ended = ""  # why this side ended the child, if it did
         mine, theirs = socket.socketpair()
@@ -83,7 +108,7 @@ class ControlProcess:
             theirs.close()
         self._conn = Connection(mine.detach())
         try:
-            self._conn.send(("connect", (host, float(frequency))))
+            self._conn.send(("connect", (host, float(frequency), bool(upper_range_registers))))
             self._answer("connect", start_timeout_s)
         except BaseException:
             self.kill("the connection failed")
@@ -187,14 +212,16 @@ def _result(name: str, value):
 
 def serve(conn: Connection) -> None:
     """Answer the parent's calls until it goes away or the link drops; ends the process with
-    ``os._exit`` so that ur_rtde's destructors never run here. Ctrl-C reaches the whole process
-    group: the child ignores it, so the driver can still stop the arm (``stopL``) after it."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    ``os._exit`` so that ur_rtde's destructors never run here. Ctrl-C, a closed terminal's SIGHUP and
+    a service manager's SIGTERM reach the whole process group: the child ignores them, so the driver
+    can still stop the arm (``stopL``) after them; it ends when the parent does."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_IGN)
     try:
-        name, (host, frequency) = conn.recv()
+        name, (host, frequency, upper) = conn.recv()
         import rtde_control
 
-        iface = rtde_control.RTDEControlInterface(host, frequency)
+        iface = rtde_control.RTDEControlInterface(host, frequency, control_flags(rtde_control, upper))
     except (EOFError, OSError):
         os._exit(0)
     except Exception as exc:  # noqa: BLE001 - ur_rtde's error goes back to the parent

@@ -23,9 +23,25 @@ SAFETY_BIT_FAULT = 1 << 9
 # robot_mode values (UR's RTDE guide) and the names the dashboard's "robotmode" answers with
 ROBOT_MODES = {-1: "NO_CONTROLLER", 0: "DISCONNECTED", 1: "CONFIRM_SAFETY", 2: "BOOTING", 3: "POWER_OFF",
                4: "POWER_ON", 5: "IDLE", 6: "BACKDRIVE", 7: "RUNNING", 8: "UPDATING_FIRMWARE"}
+ROBOT_MODE_CONFIRM_SAFETY = 1
+ROBOT_MODE_BOOTING = 2
 ROBOT_MODE_POWER_OFF = 3
+ROBOT_MODE_POWER_ON = 4  # powering on, on the way to IDLE
 ROBOT_MODE_IDLE = 5  # powered on, brakes engaged
+ROBOT_MODE_BACKDRIVE = 6  # brakes being released (or backdriven)
 ROBOT_MODE_RUNNING = 7
+ROBOT_MODE_UPDATING_FIRMWARE = 8
+# modes the arm passes through by itself on its way to RUNNING (or that a person settles on the
+# pendant without the tool's help): a move waits for them to end instead of being skipped
+PASSING_MODES = (ROBOT_MODE_CONFIRM_SAFETY, ROBOT_MODE_BOOTING, ROBOT_MODE_POWER_ON, ROBOT_MODE_BACKDRIVE,
+                 ROBOT_MODE_UPDATING_FIRMWARE)
+# runtime_state (UR's RTDE guide)
+RUNTIME_STATE_STOPPING = 0
+RUNTIME_STATE_STOPPED = 1
+RUNTIME_STATE_PLAYING = 2
+RUNTIME_STATE_PAUSING = 3
+RUNTIME_STATE_PAUSED = 4
+RUNTIME_STATE_RESUMING = 5
 # robot_status_bits
 ROBOT_STATUS_POWER_ON = 1 << 0
 ROBOT_STATUS_PROGRAM_RUNNING = 1 << 1
@@ -89,9 +105,9 @@ def fault_from_bits(safety_status_bits: int, safety_mode: int) -> str | None:
 
 
 def fault_from_robot_mode(robot_mode: int) -> str | None:
-    """``"power_off"`` or ``"brakes_engaged"`` when the arm cannot move for its robot mode, else None."""
-    return {ROBOT_MODE_POWER_OFF: "power_off", 4: "brakes_engaged", ROBOT_MODE_IDLE: "brakes_engaged"}.get(
-        int(robot_mode))
+    """``"power_off"`` or ``"brakes_engaged"`` when the arm cannot move for its robot mode and
+    waits for a person, else None (a passing mode, :data:`PASSING_MODES`, is waited for)."""
+    return {ROBOT_MODE_POWER_OFF: "power_off", ROBOT_MODE_IDLE: "brakes_engaged"}.get(int(robot_mode))
 
 
 def dashboard_query(host: str, commands: list[str], port: int = DASHBOARD_PORT,

@@ -7,7 +7,15 @@ into :class:`URSettings` with the settings kit (a wrong key, type or range is a
       host: 192.168.1.10        # controller IP or host name (required)
       frequency: -1             # RTDE rate in Hz; -1 = 125 (CB3) / 500 (e-Series)
       control: true             # false = read-only (no program upload, no moves)
-      stale_timeout_s: 0.5      # the controller clock must advance within this, else RobotFault
+      stale_timeout_s: 0.5      # a controller clock that does not advance within this is a stall:
+                                # the driver then waits for fresh data (stall_timeout_s) ...
+      stall_timeout_s: 10.0     # ... and only then reports a stall fault (a dropped link, which
+                                # ur_rtde sees after 2.5 s without data, is reported at once)
+      mode_wait_s: 120.0        # a move waits this long for the arm to leave a passing robot mode
+                                # (BOOTING, POWER_ON, BACKDRIVE, CONFIRM_SAFETY, UPDATING_FIRMWARE)
+      upper_range_registers: false  # ur_rtde's upper RTDE register range (input registers 24-47)
+                                # for its control script, when the lower ones are IN_USE by an
+                                # EtherNet/IP, PROFINET or MODBUS unit or another RTDE client
       connect_timeout_s: 2.0    # TCP probe of port 30004 before ur_rtde is asked to connect
       dashboard_port: 29999     # model / serial / PolyscopeVersion (best effort; null = skip)
       moving_threshold: 0.002   # rad/s: any joint faster than this counts as moving
@@ -15,8 +23,9 @@ into :class:`URSettings` with the settings kit (a wrong key, type or range is a
                                        # TCP offset is read through the control interface)
       unlock_wait_s: 6.0        # clear_fault() retries the dashboard unlock this long (the
                                 # controller refuses it within 5 s of a protective stop)
-      move_timeout_margin_s: 5  # a move taking longer than twice its planned time plus this is
-                                # stopped and reported
+      move_timeout_margin_s: 5  # a move taking longer than twice its planned time (at the speed
+                                # slider's setting, in the controller's time) plus this is stopped
+                                # and reported
       model: UR5e               # the arm, when the recording's model and controller version do
                                 # not tell it (ur_arms.ARMS; the driver itself ignores it)
       sim: {...}                # only for an emulated controller on a loopback host: the emulated
@@ -76,6 +85,9 @@ class URSettings:
     frequency: float = setting(-1.0, convert=_frequency)
     control: bool = setting(True)
     stale_timeout_s: float = setting(0.5, lo=0, lo_open=True)
+    stall_timeout_s: float = setting(10.0, lo=0, lo_open=True)
+    mode_wait_s: float = setting(120.0, lo=0)
+    upper_range_registers: bool = setting(False)
     connect_timeout_s: float = setting(2.0, lo=0, lo_open=True)
     dashboard_port: int | None = setting(DASHBOARD_PORT, lo=1, hi=65535)
     moving_threshold: float = setting(0.002, lo=0, lo_open=True)

@@ -83,3 +83,36 @@ class MoveWatch:
         if self._since is None:
             self._since = now
         return why if now - self._since >= 0.05 else ""
+
+
+class MoveClock:
+    """A move's time budget, counted in the controller's time scaled by the share of the commanded
+    speed the arm moves at (the pendant's speed slider): at 30 % a move may take 1/0.3 times as
+    long, and time in which no fresh package came (a stall) is not counted. A bound in the host's
+    time (:data:`WALL_FACTOR` times the budget at the slowest speed seen, plus a minute) ends a move
+    whose controller never moves it on (a paused program)."""
+
+    WALL_FACTOR = 3.0
+    MIN_FRACTION = 0.01  # a slider at 0 still lets the host's bound run out
+
+    def __init__(self, budget_s: float):
+        self.budget_s = budget_s
+        self.used_s = 0.0
+        self.slowest = 1.0
+        self._ts: float | None = None
+        self._wall0 = time.monotonic()
+
+    def over(self, controller_time_s: float, fraction: float) -> bool:
+        """Counts the controller time since the last call at ``fraction`` of full speed; True once
+        the budget is used up."""
+        fraction = min(1.0, max(self.MIN_FRACTION, float(fraction)))
+        self.slowest = min(self.slowest, fraction)
+        if self._ts is not None and controller_time_s > self._ts:
+            self.used_s += (controller_time_s - self._ts) * fraction
+        self._ts = controller_time_s
+        wall = time.monotonic() - self._wall0
+        return self.used_s > self.budget_s or wall > self.WALL_FACTOR * self.budget_s / self.slowest + 60.0
+
+    def describe(self) -> str:
+        slider = f" at {self.slowest:.0%} speed" if self.slowest < 0.995 else ""
+        return f"{self.budget_s:.1f} s of full-speed time{slider}"

@@ -12,6 +12,7 @@ import time
 import numpy as np
 import pytest
 from hybrid_handeye import transforms as tf
+from hybrid_handeye.drivers.errors import DriverError
 from hybrid_handeye.drivers.sim import faults
 from hybrid_handeye.drivers.sim.controller import protocol as wire
 from hybrid_handeye.drivers.sim.controller.program import DONE, READY, ControlProgram
@@ -101,7 +102,11 @@ def test_stop_script_faults_power_and_dashboard(cell):
     sp.command("fault protective_stop")
     assert _wait(r.isProtectiveStopped) and _wait(lambda: not c.isProgramRunning())
     assert not c.moveL(r.getActualTCPPose(), 0.1, 0.5)
-    assert dashboard_query(host, ["unlock protective stop"])["unlock protective stop"] == "Protective stop releasing"
+    # refused within 5 s of the stop (x the tests' delay scale 0.05: 0.25 s), then released
+    assert dashboard_query(host, ["unlock protective stop"])["unlock protective stop"].startswith(
+        "Cannot unlock protective stop until 5s after occurrence")
+    assert _wait(lambda: dashboard_query(host, ["unlock protective stop"])["unlock protective stop"]
+                 == "Protective stop releasing")
     assert _wait(lambda: not r.isProtectiveStopped())
     assert c.reuploadScript() and _wait(c.isProgramRunning)
     # recovery mode and e-stops are in the safety words
@@ -118,9 +123,13 @@ def test_stop_script_faults_power_and_dashboard(cell):
     c.reuploadScript()
     assert _wait(lambda: "refused: robot mode POWER_OFF" in sp.command("program"))
     assert not c.isProgramRunning()
-    replies = dashboard_query(host, ["power on", "robotmode", "brake release", "robotmode"])
+    # power on and brake release pass through the modes a UR passes, each for a while
+    seen = set()
+    replies = dashboard_query(host, ["power on", "robotmode", "brake release"])
     assert replies["power on"] == "Powering on" and replies["brake release"] == "Brake releasing"
-    assert replies["robotmode"] == "Robotmode: RUNNING"
+    assert replies["robotmode"] == "Robotmode: POWER_ON"
+    assert _wait(lambda: seen.add(r.getRobotMode()) or r.getRobotMode() == faults.ROBOT_MODE_RUNNING)
+    assert {4, 2, 6} <= seen  # POWER_ON, BOOTING, BACKDRIVE (no rest in IDLE: the release was queued)
     assert c.reuploadScript() and _wait(c.isProgramRunning)
     assert dashboard_query(host, ["running", "is in remote control"]) == {
         "running": "Program running: true", "is in remote control": "true"}
@@ -379,22 +388,39 @@ def test_driver_names_recovery_mode_and_robot_modes(ur_cell):
     robot.move_to(_nudge(robot, dz=0.01), 0.25, 1.2)
 
 
-def test_driver_disconnect_stops_the_control_script(ur_cell):
+def test_a_second_control_client_is_answered_in_use(ur_cell):
+    """The module's driver holds its input registers: a second control client is answered IN_USE
+    (ur_rtde's own error), which the driver names with its fix."""
     from hybrid_handeye.drivers.ur import URRobot
 
-    sp, _ = ur_cell
-    other = URRobot({"driver": "ur", "host": sp.host})
-    other.connect()  # its script replaces the module robot's; theirs is uploaded again when needed
-    assert "state=running" in sp.command("program")
-    other.close()
-    assert _wait(lambda: "ended='stopScript'" in sp.command("program"))
+    sp, robot = ur_cell
+    with pytest.raises(DriverError, match=r"answered IN_USE .*registers 0-23.*another RTDE client"):
+        URRobot({"driver": "ur", "host": sp.host}).connect()
+    robot.move_to(_nudge(robot, dz=0.005), 0.25, 1.2)  # the first one is undisturbed
+
+
+def test_registers_held_by_a_fieldbus_unit_are_in_use_and_the_upper_range_serves():
+    from hybrid_handeye.drivers.ur import URRobot
+
+    with emulated_controller() as sp:
+        sp.command("hold input_int_register_0 input_double_register_0")  # an EtherNet/IP adapter's
+        with pytest.raises(DriverError, match=r"IN_USE .*EtherNet/IP, PROFINET or MODBUS.*upper_range_registers: true"):
+            URRobot({"driver": "ur", "host": sp.host}).connect()
+        robot = URRobot({"driver": "ur", "host": sp.host, "upper_range_registers": True})
+        robot.connect()  # ur_rtde's script on registers 24-47
+        try:
+            assert robot.info().extra["upper_range_registers"] is True
+            robot.move_to(_nudge(robot, dz=0.01), 0.25, 1.2)
+            assert "movel" in sp.command("program")
+        finally:
+            robot.close()
+        assert _wait(lambda: "ended='stopScript'" in sp.command("program"))  # closing stops the script
 
 
 @pytest.mark.parametrize("fault, clear, cleared_by", [
     ("script_stop", None, "the guard"),                 # as from the pendant: uploaded again
-    ("fault protective_stop", None, "the guard"),       # unlocked through the dashboard
     ("fault emergency_stop", ("clear", "power on", "power release"), "the operator"),  # released, re-enabled
-    ("power off", ("power release",), "the operator"),  # powered on and brakes released
+    ("power off", ("power release",), "the operator"),  # powered on (on the way) and brakes released
 ])
 def test_a_fault_mid_move_pauses_and_the_move_is_made_after_it(ur_cell, fault, clear, cleared_by):
     from hybrid_handeye.acquire.faults import FaultGuard
@@ -433,3 +459,30 @@ def test_a_pose_the_controller_refuses_is_skipped_and_the_next_one_made(ur_cell)
     assert robot.reachable(far) is False
     assert not guard.move(Limiter, far, 0) and events == ["skip"]
     assert guard.move(Limiter, _nudge(robot, dz=-0.02), 0) and events == ["skip"]
+
+
+def test_a_protective_stop_mid_move_backs_off_and_the_move_is_not_sent_again(ur_cell):
+    from hybrid_handeye.acquire.faults import FaultGuard
+
+    sp, robot = ur_cell
+    events, said = [], []
+    guard = FaultGuard(robot, None, simulated=True, wait_s=0.5, progress=said.append,
+                       event=lambda kind, group, message, *a: events.append((kind, message)), sleep=time.sleep)
+
+    class Limiter:
+        move_to = staticmethod(lambda T: robot.move_to(T, 0.05, 0.5))
+
+    start = robot.state().T_base_tcp
+    T = _nudge(robot, dx=-0.04)
+    sent = len(sp.command("targets").split(";"))
+    pendant = _once_moving(robot, sp, "fault protective_stop")
+    try:
+        made = guard.move(Limiter, T, 0)
+    finally:
+        pendant.join(15)
+    assert not made and [k for k, _ in events] == ["fault", "resume", "skip"], (events, said)
+    assert "protective stop ended the move" in events[-1][1] and "backed off" in events[-1][1]
+    # the arm went back to where the move started; the target was sent once, then the way back
+    assert np.abs(robot.state().T_base_tcp[:3, 3] - start[:3, 3]).max() < 1e-3
+    targets = sp.command("targets").split(";")[sent - 1:]
+    assert len(targets) == 2, targets

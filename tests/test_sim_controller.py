@@ -236,10 +236,33 @@ def test_dashboard_answers_model_version_and_unlocks_a_protective_stop(inproc):
     assert replies["get robot model"] == "UR5"
     assert replies["PolyscopeVersion"].startswith("URSoftware 3.15.7")
     assert replies["bogus"].startswith("could not understand")
+    server.unlock_delay_s = 0.3  # a controller's is 5 s (the default)
     server.set_fault("protective_stop")
+    assert dashboard_query("127.0.0.1", ["unlock protective stop"], server.dashboard_port)[
+        "unlock protective stop"].startswith("Cannot unlock protective stop until 5s after occurrence")
+    assert server.fault == "protective_stop"
+    time.sleep(0.35)
     assert "Protective stop releasing" in dashboard_query(
         "127.0.0.1", ["unlock protective stop"], server.dashboard_port)["unlock protective stop"]
     assert server.fault is None
+
+
+@pytest.mark.parametrize("version, known, refused", [
+    ((5, 4, 3, 0), ["safetystatus", "safetymode", "PolyscopeVersion"],
+     ["get robot model", "get serial number", "is in remote control"]),
+    ((5, 6, 0, 0), ["get robot model", "get serial number", "is in remote control", "safetystatus"], []),
+    ((5, 3, 0, 0), ["safetymode", "robotmode"], ["safetystatus", "get robot model"]),
+    ((3, 11, 0, 0), ["safetymode", "PolyscopeVersion"], ["get robot model", "get serial number", "safetystatus"]),
+    ((3, 15, 7, 0), ["get robot model", "get serial number"], ["safetystatus", "is in remote control"]),
+])
+def test_the_dashboard_answers_what_its_version_has(version, known, refused):
+    from hybrid_handeye.drivers.sim.controller import dashboard
+
+    server = rs.RTDEServer(controller_version=version)  # not started: the replies only
+    for cmd in known:
+        assert not dashboard.reply(server, cmd).startswith("could not understand"), (version, cmd)
+    for cmd in refused:
+        assert dashboard.reply(server, cmd) == f"could not understand: '{cmd}'", (version, cmd)
 
 
 def test_server_binds_loopback_only_and_stops_cleanly():
@@ -291,7 +314,9 @@ def test_robot_state_source_streams_a_robot_through_the_wire():
     # without reading noise: the test compares a reading through the wire with one taken directly
     robot = SimRobot({"driver": "sim", "sim": {"realtime": True, "reading_noise": None}})
     port = free_port()
-    server = rs.RTDEServer(state_source=rs.robot_state_source(robot), port=port, dashboard_port=free_port()).start()
+    server = rs.RTDEServer(state_source=rs.robot_state_source(robot), port=port, dashboard_port=free_port())
+    server.unlock_delay_s = 0.0  # unlocked as soon as asked (the 5 s refusal: the dashboard test)
+    server.start()
     try:
         c = RawClient(port)
         _, types = c.setup(["timestamp", "actual_q", "actual_TCP_pose", "safety_status_bits"])

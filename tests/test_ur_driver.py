@@ -163,8 +163,9 @@ def test_control_path_at_the_library_boundary(controller, monkeypatch):
         # a protective stop mid-move: the controller raises it while moveL runs, moveL fails
         log.on_move = lambda *a: (controller.command("fault protective_stop"), time.sleep(0.05))
         log.move_result = False
-        with pytest.raises(RobotFault, match="stopped mid-move: protective stop"):
+        with pytest.raises(RobotFault, match="stopped as the move was sent: protective stop") as err:
             robot.move_to(target, 0.1, 0.5)
+        assert (err.value.kind, err.value.sent) == ("protective_stop", True)
         # faulted: the next move is refused before anything is sent
         log.on_move = arrive
         with pytest.raises(RobotFault, match="protective stop"):
@@ -231,37 +232,33 @@ def test_a_move_that_is_interrupted_or_never_ends_is_stopped(controller, monkeyp
         assert log.names()[-2:] == ["moveL", "stopL"]
 
 
-def test_a_script_stopped_under_the_move_command_is_a_stopped_program_not_a_refused_pose(controller, monkeypatch):
-    """The pendant's stop between the driver's upload check and moveL: ur_rtde's moveL returns
-    False ("RTDE control script is not running!"). That is the ``program_stopped`` fault (the
-    session pauses, the script is uploaded again and the move made), not a pose the controller
-    refused (which the session skips)."""
+def test_a_script_that_ends_under_the_move_command_is_a_refused_move_never_a_pendant_stop(controller, monkeypatch):
+    """The control script ends as moveL is sent and the arm stays where it is: that is what a
+    controller does on a runtime error (a target or path it cannot follow), even for a pose it
+    called reachable (``isPoseWithinSafetyLimits`` checks the end pose only). :class:`MoveRejected`
+    (the session skips the pose and never sends it again), not a stop from the pendant (which
+    would have the operator act on the pendant and the same move sent again)."""
+    from hybrid_handeye.drivers.errors import MoveRejected
+
     log = ControlLog()
     use_fake_control(monkeypatch, log)
     target = pose_to_matrix([POSE[0] + 0.01] + POSE[1:])
 
-    def stopped_under_it(pose, speed, acceleration):
+    def ended_under_it(pose, speed, acceleration):
         log.program_running = False
         log.move_result = False
 
     with URRobot(_cfg(controller), control=True) as robot:
-        log.on_move = stopped_under_it
-        # as the session asks of each planned pose, before it moves to the first of them
-        assert robot.reachable(target) and robot.reachable(pose_to_matrix([POSE[0] + 0.03] + POSE[1:]))
-        with pytest.raises(RobotFault, match="stopped mid-move") as err:
+        log.on_move = ended_under_it
+        assert robot.reachable(target)
+        with pytest.raises(MoveRejected, match="refused the move .*runtime error.*not sent again") as err:
             robot.move_to(target, 0.5, 1.0)
-        assert "did not complete the move" not in str(err.value)
-        assert robot.state().fault == "program_stopped"
-        robot.clear_fault()  # what the session does once the operator confirms: upload it again
-        assert log.names()[-1] == "reuploadScript" and robot.state().fault is None
-        # a pose the controller was not asked about (or called unreachable) that fails and ends the
-        # script is the controller's refusal (its runtime error), skipped by the session
-        log.on_move = stopped_under_it
-        other = pose_to_matrix([POSE[0] + 0.02] + POSE[1:])
-        log.move_result = True
-        with pytest.raises(RobotFault, match="did not complete the move"):
-            robot.move_to(other, 0.5, 1.0)
+        assert not isinstance(err.value, RobotFault)  # not a fault to pause for
         assert robot.state().fault is None
+        # the next move uploads the script again first
+        log.on_move, log.move_result = _arrive(controller), True
+        robot.move_to(target, 0.5, 1.0)
+        assert log.names()[-2:] == ["reuploadScript", "moveL"]
 
 
 def test_reachable_asks_the_controllers_safety_limits_and_is_unknown_read_only(controller, monkeypatch):

@@ -105,15 +105,51 @@ def trapezoid(distance: float, vmax: float, amax: float):
 
 @dataclass
 class _Motion:
+    """A move along sampled joints: its profile s(tau) over the move's own time tau, which runs at
+    ``rate`` simulated seconds per second from ``tau0`` at ``t0`` (the speed slider rescales it)."""
+
     t0: float
-    duration: float
-    profile: object  # s(t - t0)
+    duration: float  # in the move's own time
+    profile: object  # s(tau)
     s_samples: np.ndarray  # (n,)
     q_samples: np.ndarray  # (n, 6)
+    scale: float = 1.0  # the path's length in the unit its speed limit is in (m, or rad for a turn)
+    rate: float = 1.0
+    tau0: float = 0.0
+
+    def tau(self, t: float) -> float:
+        return self.tau0 + self.rate * (t - self.t0)
+
+    @property
+    def end(self) -> float:
+        """The simulated time the move ends."""
+        return self.t0 + (self.duration - self.tau0) / self.rate
+
+    def rescale(self, t: float, rate: float) -> None:
+        self.tau0, self.t0, self.rate = self.tau(t), t, rate
+
+    def s_at(self, t: float) -> float:
+        return float(self.profile(min(self.tau(t), self.duration)))
 
     def joints_at(self, t: float) -> np.ndarray:
-        s = self.profile(t - self.t0)
+        s = self.s_at(t)
         return np.array([np.interp(s, self.s_samples, self.q_samples[:, j]) for j in range(6)])
+
+    def stopping(self, t: float, deceleration: float) -> _Motion | None:
+        """The same path from ``t`` on, slowing down at ``deceleration`` (m/s^2, or rad/s^2 for a
+        turn) to a stop; None when the arm is not moving along it."""
+        s0, h = self.s_at(t), 1e-3
+        ds = (self.s_at(t + h) - self.s_at(max(self.t0, t - h))) / (t + h - max(self.t0, t - h))
+        if ds <= 0 or deceleration <= 0:
+            return None
+        a_s = deceleration / self.scale
+        t_stop = ds / a_s
+        s_end = min(1.0, s0 + 0.5 * ds * t_stop)
+
+        def profile(u: float) -> float:
+            return s_end if u >= t_stop else min(1.0, s0 + ds * u - 0.5 * a_s * u * u)
+
+        return _Motion(t, t_stop, profile, self.s_samples, self.q_samples, self.scale)
 
 
 class SimRobot(Robot):
@@ -143,6 +179,7 @@ class SimRobot(Robot):
         self.rot_speed = sim.rot_speed
         self.rot_acceleration = sim.rot_acceleration
         self.max_joint_speed = sim.max_joint_speed
+        self.speed_fraction = 1.0  # the pendant's speed slider (an emulated controller sets it)
         q0 = np.array(DEFAULT_START_JOINTS if sim.start_joints is None else sim.start_joints, dtype=float)
         if not self.kin.within_limits(q0):
             raise DriverError(f"rig file: robot.sim.start_joints must be six joint angles (rad) inside the joint "
@@ -195,15 +232,15 @@ class SimRobot(Robot):
             due = sorted(p for p in self._pending if p[0] <= now)
             self._pending = [p for p in self._pending if p[0] > now]
             for t, kind in due:
-                if self._motion is not None and t < self._motion.t0 + self._motion.duration:
+                if self._motion is not None and t < self._motion.end:
                     self._q = self._motion.joints_at(max(t, self._motion.t0))
                     self._motion = None
                 if kind == "disconnect":
                     self._link_lost = True
                 else:
                     self._fault = kind
-        if self._motion is not None and now >= self._motion.t0 + self._motion.duration:
-            self._q = self._motion.q_samples[-1].copy()
+        if self._motion is not None and now >= self._motion.end:
+            self._q = self._motion.joints_at(self._motion.end)
             self._motion = None
         return now
 
@@ -291,13 +328,16 @@ class SimRobot(Robot):
 
     # ------------------------------------------------------------------ motion
     def move_to(self, T_base_tcp: np.ndarray, speed: float, acceleration: float,
-                asynchronous: bool = False) -> None:
+                asynchronous: bool = False, rotation_limits: tuple[float, float] | None = None) -> None:
+        """``rotation_limits`` (rad/s, rad/s^2): the turn's speed and acceleration, as a UR controller
+        reads moveL's ``v`` and ``a`` for the tool's rotation; default the arm's own
+        ``rot_speed``/``rot_acceleration``."""
         T = np.array(T_base_tcp, dtype=float)
         with self._lock:
             now = self._update()
             try:
                 self._check_link()
-                motion = self._plan(T, speed, acceleration)
+                motion = self._plan(T, speed, acceleration, rotation_limits or (self.rot_speed, self.rot_acceleration))
             except DriverError as exc:
                 self.commanded_targets.append(CommandedTarget(T, float(speed), float(acceleration), now,
                                                               False, str(exc)))
@@ -328,14 +368,14 @@ class SimRobot(Robot):
                         raise DriverError("the move was interrupted by stop(); the robot halted short of "
                                           "the target.")
                     return
-                until = self._motion.t0 + self._motion.duration
+                until = self._motion.end
                 if self._pending:
                     until = min(until, min(p[0] for p in self._pending))
             if timeout_s is not None and time.monotonic() - wall0 > timeout_s:
                 raise DriverError(f"the simulated robot was still moving after {timeout_s} s.")
             self.clock.wait_until(until)
 
-    def _plan(self, T: np.ndarray, speed: float, acceleration: float) -> _Motion:
+    def _plan(self, T: np.ndarray, speed: float, acceleration: float, rotation: tuple[float, float]) -> _Motion:
         if self._fault is not None:
             raise RobotFault(f"the robot is in a {self._fault.replace('_', ' ')}; clear it before moving.")
         if self._freedrive:
@@ -376,14 +416,15 @@ class SimRobot(Robot):
                                   f"{np.round(Ti[:3, 3], 3).tolist()} m (a joint would flip); "
                                   "choose another target.")
             qs[i] = qi
+        rot_speed, rot_acc = (float(v) for v in rotation)
         dur_t, prof_t = trapezoid(L, float(speed), float(acceleration))
-        dur_r, prof_r = trapezoid(theta, self.rot_speed, self.rot_acceleration)
+        dur_r, prof_r = trapezoid(theta, rot_speed, rot_acc)
         if dur_t >= dur_r:
-            duration, profile = dur_t, prof_t
+            duration, profile, scale = dur_t, prof_t, L
             peak_ds_dt = min(float(speed), np.sqrt(float(acceleration) * L)) / L if L > 0 else 0.0
         else:
-            duration, profile = dur_r, prof_r
-            peak_ds_dt = min(self.rot_speed, np.sqrt(self.rot_acceleration * theta)) / theta
+            duration, profile, scale = dur_r, prof_r, theta
+            peak_ds_dt = min(rot_speed, np.sqrt(rot_acc * theta)) / theta
         dq_ds = np.abs(np.diff(qs, axis=0)) / np.diff(s)[:, None]
         peak_qd = float(dq_ds.max()) * peak_ds_dt if n > 1 else 0.0
         if peak_qd > self.max_joint_speed:
@@ -393,20 +434,36 @@ class SimRobot(Robot):
                               f"(limit {self.max_joint_speed:.2f}) near {where} m, close to a singularity; "
                               "move slower or choose another target.")
         # the move starts once planned (planning takes wall time, i.e. simulated time too)
-        return _Motion(t0=self.clock.now(), duration=duration, profile=profile, s_samples=s, q_samples=qs)
+        return _Motion(t0=self.clock.now(), duration=duration, profile=profile, s_samples=s, q_samples=qs,
+                       scale=max(scale, 1e-9), rate=self.speed_fraction)
 
     def _halt(self) -> None:
         if self._motion is not None:
             self._q = self._motion.joints_at(self.clock.now())
             self._motion = None
 
-    def stop(self) -> None:
-        """Halt at once (the simulation stops dead; a real arm decelerates)."""
+    def stop(self, deceleration: float | None = None) -> None:
+        """Halt at once, or with ``deceleration`` (m/s^2, rad/s^2 for a turn) slow down along the
+        path to a stop as a real arm does on ``stopL(a)``."""
         with self._lock:
-            self._update()
-            if self._motion is not None:
+            now = self._update()
+            if self._motion is None:
+                return
+            slowing = None if deceleration is None else self._motion.stopping(now, float(deceleration))
+            if slowing is None:
                 self._halt()
-                self._stop_requested = True
+            else:
+                self._motion = slowing
+            self._stop_requested = True
+
+    def set_speed_fraction(self, fraction: float) -> None:
+        """The pendant's speed slider (0.01-1): moves, also the one under way, run at that share of
+        their speed."""
+        with self._lock:
+            now = self._update()
+            self.speed_fraction = min(1.0, max(0.01, float(fraction)))
+            if self._motion is not None:
+                self._motion.rescale(now, self.speed_fraction)
 
     # ------------------------------------------------------------------ freedrive and operator
     def set_freedrive(self, enabled: bool) -> None:

@@ -47,6 +47,7 @@ def emulated_controller(timeout_s: float = 60.0, **kwargs):
     kwargs.setdefault("sim", True)
     kwargs.setdefault("perfect_robot", True)  # tests compare reported poses with commanded ones exactly
     kwargs.setdefault("script_ports", True)
+    kwargs.setdefault("delay_scale", 0.05)  # power on, brake release and the 5 s unlock delay, 20x faster
     deadline = time.monotonic() + timeout_s
     rng = random.Random()
     while True:
@@ -103,6 +104,8 @@ def make_fake_rtde_control(log: ControlLog) -> types.ModuleType:
     """A module with ``RTDEControlInterface`` mirroring the ur_rtde 1.6 signatures URRobot uses."""
 
     class RTDEControlInterface:
+        FLAGS_DEFAULT, FLAG_UPPER_RANGE_REGISTERS = 1, 8  # ur_rtde 1.6.5's values
+
         def __init__(self, hostname, frequency=-1.0, flags=1, ur_cap_port=50002, rt_priority=0):
             log.calls.append(("__init__", hostname, frequency))
             if log.connect_error:

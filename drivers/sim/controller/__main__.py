@@ -15,7 +15,7 @@ from hybrid_handeye.drivers.errors import DriverError
 from hybrid_handeye.drivers.sim.controller.protocol import DASHBOARD_PORT, RTDE_PORT
 from hybrid_handeye.drivers.sim.controller.server import HOST, SCRIPT_PORTS, RTDEServer
 from hybrid_handeye.drivers.sim.controller.sources import controller_model, robot_state_source
-from hybrid_handeye.drivers.sim.faults import ROBOT_MODE_IDLE, ROBOT_MODE_POWER_OFF, ROBOT_MODE_RUNNING
+from hybrid_handeye.drivers.sim.faults import ROBOT_MODE_POWER_OFF
 
 
 def _parse_version(text: str) -> tuple[int, int, int, int]:
@@ -40,11 +40,18 @@ def _control(server: RTDEServer, line: str) -> str:
         server.set_fault(args[0] if args else "protective_stop")
     elif cmd == "clear":
         server.set_fault(None)
-    elif cmd == "power":
-        modes = {"off": ROBOT_MODE_POWER_OFF, "on": ROBOT_MODE_IDLE, "release": ROBOT_MODE_RUNNING}
-        if not args or args[0] not in modes:
+    elif cmd == "power":  # the pendant's buttons: power on and brake release take their time
+        if not args or args[0] not in ("off", "on", "release"):
             return "error: power off|on|release"
-        server.set_robot_mode(modes[args[0]])
+        {"off": lambda: server.set_robot_mode(ROBOT_MODE_POWER_OFF), "on": server.modes.power_on,
+         "release": server.modes.brake_release}[args[0]]()
+    elif cmd == "slider":  # the pendant's speed slider, 0.01-1
+        server.set_speed_fraction(float(args[0]))
+    elif cmd == "refuse":  # the arm's N-th target ends the program with a runtime error
+        server.refuse_at = int(args[0])
+    elif cmd == "hold":  # an input register held by a fieldbus unit (EtherNet/IP, PROFINET, MODBUS)
+        if not args or server.claim_inputs("EtherNet/IP", args):
+            return "error: hold REGISTER... (free ones)"
     elif cmd == "script_stop":  # the pendant's stop button
         server.stop_program("stopped from the pendant")
     elif cmd == "program":
@@ -183,8 +190,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rig", metavar="RIG",
                    help="stream the simulated UR5 of this rig file's robot.sim, started where its simulated "
                         "cameras expect it (drivers.sim.emulated)")
-    p.add_argument("--unlock-delay", type=float, default=0.0, metavar="S",
+    p.add_argument("--unlock-delay", type=float, default=5.0, metavar="S",
                    help="refuse 'unlock protective stop' for S seconds after the stop (a real UR: 5)")
+    p.add_argument("--delay-scale", type=float, default=1.0, metavar="K",
+                   help="scale the controller's delays (power on, brake release, the unlock delay) by K; "
+                        "1 is a controller's pace, tests use less")
+    p.add_argument("--lenient", action="store_true",
+                   help="the simulated arm's own turn limits and a dead stop instead of a controller's moveL "
+                        "v/a for the turn and stopL's deceleration")
     args = p.parse_args(argv)
     if args.rig and (args.perfect_robot or args.source):
         print("--rig takes the arm from the rig file: give its error as robot.sim.kinematic_error / reading_noise "
@@ -199,7 +212,8 @@ def main(argv: list[str] | None = None) -> int:
         server = RTDEServer(state_source=source, port=args.port, controller_version=args.controller_version,
                             dashboard_port=None if args.no_dashboard else args.dashboard_port, host=args.host,
                             script_ports=SCRIPT_PORTS if args.script_ports else (),
-                            robot_model=controller_model(source, args.controller_version))
+                            robot_model=controller_model(source, args.controller_version),
+                            delay_scale=args.delay_scale, strict=not args.lenient)
     except ValueError as exc:
         print(str(exc), file=sys.stderr)
         return 2
@@ -212,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     print("ready" if args.stdin_control else
           f"loopback UR controller on {args.host}:{args.port} (dashboard {server.dashboard_port}); "
           "commands: pause, resume, drop, fault [protective_stop|emergency_stop|recovery], clear, "
-          "power off|on|release, script_stop, program, "
+          "power off|on|release, slider F, refuse N, hold REGISTER, script_stop, program, "
           "pose x y z rx ry rz, q q1..q6, move x y z rx ry rz [v a] (--sim), targets, after N COMMAND, stats, "
           "quit", flush=True)
     deadline = time.monotonic() + args.duration if args.duration > 0 else None

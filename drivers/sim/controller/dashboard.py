@@ -2,7 +2,10 @@
 command): model, serial and version queries, robot and safety modes, power on/off and brake
 release, the program's state and ``stop``, remote control, closing popups, and unlocking a
 protective stop (refused within ``unlock_delay_s`` of the stop, as a real controller refuses
-within 5 s); and one command a real controller does not have, ``sim hand_guide`` (the simulated
+within 5 s). A command the controller's version does not have yet is not understood, as on a
+controller (``get robot model`` and ``get serial number`` from 3.12 / 5.6, ``safetystatus`` from 5.4,
+``is in remote control`` from 5.6: :data:`drivers.ur_identity.SINCE`); and one command a real
+controller does not have, ``sim hand_guide`` (the simulated
 operator's hand on an arm in teach mode, :mod:`drivers.sim.emulated`)."""
 
 from __future__ import annotations
@@ -13,7 +16,8 @@ import time
 from typing import TYPE_CHECKING
 
 from hybrid_handeye.drivers.sim.controller.rtde_session import MAX_LOOP_WAIT_S
-from hybrid_handeye.drivers.sim.faults import ROBOT_MODE_IDLE, ROBOT_MODE_POWER_OFF, ROBOT_MODE_RUNNING, ROBOT_MODES
+from hybrid_handeye.drivers.sim.faults import ROBOT_MODE_POWER_OFF, ROBOT_MODES
+from hybrid_handeye.drivers.ur_identity import dashboard_knows
 
 if TYPE_CHECKING:
     from hybrid_handeye.drivers.sim.controller.server import RTDEServer
@@ -53,6 +57,8 @@ def serve(server: RTDEServer, conn: socket.socket) -> None:
 def reply(server: RTDEServer, cmd: str) -> str:
     """The controller's answer to one dashboard command."""
     major, minor, bugfix, build = server.controller_version
+    if not dashboard_knows(cmd, server.controller_version):
+        return f"could not understand: '{cmd}'"
     if cmd == "PolyscopeVersion":
         return f"URSoftware {major}.{minor}.{bugfix}.{build} (loopback)"
     if cmd == "get robot model":
@@ -74,7 +80,8 @@ def reply(server: RTDEServer, cmd: str) -> str:
     if cmd == "is in remote control":
         return "true"
     if cmd == "unlock protective stop":
-        if fault == "protective_stop" and time.monotonic() - server.fault_since >= server.unlock_delay_s:
+        wait_s = server.unlock_delay_s * server.delay_scale
+        if fault == "protective_stop" and time.monotonic() - server.fault_since >= wait_s:
             server.set_fault(None)
             return "Protective stop releasing"
         return ("Cannot unlock protective stop until 5s after occurrence. "
@@ -114,15 +121,13 @@ def _hand_guide(server: RTDEServer, words: list[str]) -> str:
 
 
 def _power(server: RTDEServer, cmd: str) -> str:
-    """``power on`` (POWER_OFF -> IDLE), ``brake release`` (IDLE -> RUNNING), ``power off``."""
+    """``power on`` (POWER_OFF -> POWER_ON -> BOOTING -> IDLE), ``brake release`` (powering on
+    first if off, then BACKDRIVE -> RUNNING), ``power off``: :class:`.modes.RobotModes`."""
     if cmd == "power on":
-        if server.robot_mode == ROBOT_MODE_POWER_OFF:
-            server.set_robot_mode(ROBOT_MODE_IDLE)
+        server.modes.power_on()
         return "Powering on"
     if cmd == "brake release":
-        if server.robot_mode == ROBOT_MODE_POWER_OFF:
-            return "Brake release failed: the robot is powered off"
-        server.set_robot_mode(ROBOT_MODE_RUNNING)
+        server.modes.brake_release()
         return "Brake releasing"
     if cmd == "power off":
         server.set_robot_mode(ROBOT_MODE_POWER_OFF)

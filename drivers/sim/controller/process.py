@@ -26,8 +26,11 @@ class ServerProcess:
     def __init__(self, port: int = RTDE_PORT, dashboard_port: int | None = DASHBOARD_PORT,
                  controller_version: str = "5.11.1.108318", startup_timeout_s: float = 15.0,
                  bind_retry_s: float = 10.0, source: str | None = None, sim: bool = False,
-                 unlock_delay_s: float = 0.0, host: str = "127.0.0.1", script_ports: bool = False,
-                 perfect_robot: bool = False, rig: str | None = None):
+                 unlock_delay_s: float = 5.0, host: str = "127.0.0.1", script_ports: bool = False,
+                 perfect_robot: bool = False, rig: str | None = None, delay_scale: float = 1.0,
+                 strict: bool = True):
+        self.delay_scale = delay_scale  # the controller's delays (power on, brakes, unlock) times this
+        self.strict = strict
         self.host = host
         self.rig = None if rig is None else str(rig)  # a rig file: its emulated arm (drivers.sim.emulated)
         self.perfect_robot = perfect_robot  # with sim: no kinematic error, no reading noise
@@ -46,7 +49,9 @@ class ServerProcess:
         cmd = [sys.executable, "-m", "hybrid_handeye.drivers.sim.controller", "--host", self.host,
                "--port", str(self.port),
                "--controller-version", self.controller_version, "--stdin-control",
-               "--bind-retry", str(self.bind_retry_s), "--unlock-delay", str(self.unlock_delay_s)]
+               "--bind-retry", str(self.bind_retry_s), "--unlock-delay", str(self.unlock_delay_s),
+               "--delay-scale", str(self.delay_scale)]
+        cmd += [] if self.strict else ["--lenient"]
         cmd += ["--source", self.source] if self.source else []
         cmd += ["--sim"] if self.sim else []
         cmd += ["--rig", self.rig] if self.rig else []

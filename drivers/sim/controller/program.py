@@ -156,7 +156,10 @@ class ControlProgram:
             T = tf.T_from_pose6(self._pose_in())
             speed, acc, asynchronous = self._in_float(6), self._in_float(7), self._in_int(1) == 1
             self._stop_async_move()
-            robot.move_to(T, speed, acc, asynchronous=True)
+            self._refuse_if_asked(T, speed, acc)
+            # a controller reads v and a for the tool's turn too (rad/s, rad/s^2)
+            turn = (speed, acc) if self.server.strict else None
+            robot.move_to(T, speed, acc, asynchronous=True, rotation_limits=turn)
             if asynchronous:
                 self._move_running = True
                 self._write_async(0)
@@ -164,10 +167,10 @@ class ControlProgram:
                 self._wait_for_move()
         elif name == "stopl":
             asynchronous = self._in_int(1) == 1
-            self._stop_async_move()
+            self._stop_async_move(self._in_float(0))
             if asynchronous:
                 self._write_async(0)
-            robot.stop()
+            robot.stop(self._in_float(0) if self.server.strict else None)  # stopl(a) slows down at a
             if asynchronous:
                 self._write_async(-1)
         elif name == "is_pose_within_safety_limits":
@@ -199,8 +202,18 @@ class ControlProgram:
             self._move_running = False
             self._write_async(-1)
 
-    def _stop_async_move(self) -> None:
+    def _refuse_if_asked(self, T, speed: float, acc: float) -> None:
+        """The test's ``refuse N``: the arm's N-th target ends the program with a runtime error, as
+        a controller's does for a target it cannot reach."""
+        robot = self.robot
+        if self.server.refuse_at and len(robot.commanded_targets) + 1 == self.server.refuse_at:
+            from hybrid_handeye.drivers.sim.robot import CommandedTarget
+
+            robot.commanded_targets.append(CommandedTarget(T, speed, acc, robot.clock.now(), False, "refused"))
+            raise DriverError("inverse kinematics failed for the target (refused as asked)")
+
+    def _stop_async_move(self, deceleration: float | None = None) -> None:
         if self._move_running:
-            self.robot.stop()
+            self.robot.stop(deceleration if deceleration and self.server.strict else None)
             self._move_running = False
             self._write_async(-1)

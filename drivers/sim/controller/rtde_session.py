@@ -45,6 +45,7 @@ class RTDESession:
         self.period = 1.0 / server.max_frequency
         self.next_send = 0.0
         self.generation = server.generation  # drop_connections() ends connections of older generations
+        self.owner = f"RTDE client {id(self):x}"  # what holds the input registers this client set up
 
     def run(self) -> None:
         try:
@@ -68,6 +69,7 @@ class RTDESession:
         except OSError:
             return
         finally:
+            self.server.release_inputs(self.owner)
             try:
                 self.conn.close()
             except OSError:
@@ -104,8 +106,16 @@ class RTDESession:
         elif msg_type == CONTROL_PACKAGE_SETUP_INPUTS:
             names = [n for n in body.decode("ascii", "replace").split(",") if n]
             types = [INPUT_TYPES.get(n, "NOT_FOUND") for n in names]
+            if "NOT_FOUND" not in types:  # a register another client or a fieldbus unit holds: IN_USE
+                taken = set(self.server.claim_inputs(self.owner, names))
+                types = ["IN_USE" if n in taken else t for n, t in zip(names, types)]
+                if taken:
+                    import sys
+
+                    print(f"loopback controller: input registers IN_USE: {', '.join(sorted(taken))}",
+                          file=sys.stderr, flush=True)
             recipe = 0
-            if "NOT_FOUND" not in types:
+            if "NOT_FOUND" not in types and "IN_USE" not in types:
                 recipe = len(self.input_recipes) + 1
                 self.input_recipes[recipe] = (names, types)
             self.conn.sendall(message(msg_type, struct.pack(">B", recipe) + ",".join(types).encode()))

@@ -12,6 +12,7 @@ import time
 from collections.abc import Callable
 
 from hybrid_handeye.drivers.sim.controller import dashboard
+from hybrid_handeye.drivers.sim.controller.modes import RobotModes
 from hybrid_handeye.drivers.sim.controller.program import ControlProgram
 from hybrid_handeye.drivers.sim.controller.protocol import DASHBOARD_PORT, RTDE_PORT
 from hybrid_handeye.drivers.sim.controller.rtde_session import MAX_LOOP_WAIT_S, RTDESession
@@ -53,12 +54,20 @@ class RTDEServer:
         serial_number: str = "20185500000",
         host: str = HOST,
         script_ports: tuple[int, ...] = (),
+        delay_scale: float = 1.0,
+        strict: bool = True,
     ):
         if not host.startswith("127."):
             raise ValueError(f"the loopback controller listens on a loopback address (127.x.y.z), not {host!r}")
         self.host = host
         self.script_ports = tuple(script_ports)
-        self.robot_mode = ROBOT_MODE_RUNNING
+        self.modes = RobotModes(ROBOT_MODE_RUNNING, delay_scale)
+        # strict: moveL's v and a bound the tool's turn too and stopL decelerates, as on a controller;
+        # else the simulated arm's own turn limits and a dead stop
+        self.strict = strict
+        self.speed_fraction = 1.0  # the pendant's speed slider (target_speed_fraction)
+        self.refuse_at = 0  # the arm's target number whose movel the controller refuses (0: none)
+        self.held_registers: dict[str, str] = {}  # input register -> who holds it ("EtherNet/IP", a client)
         self.program: ControlProgram | None = None
         self.program_log: list[str] = []  # what became of each uploaded program (bounded)
         self.static_state = StaticState()
@@ -72,7 +81,7 @@ class RTDEServer:
         self.paused = False
         self.fault: str | None = None
         self.fault_since = 0.0
-        self.unlock_delay_s = 0.0  # a real controller refuses to unlock within 5 s of the stop
+        self.unlock_delay_s = 5.0  # a real controller refuses to unlock within 5 s of the stop (x delay_scale)
         self.requested_frequency: float | None = None
         self.requested_outputs: list[str] = []
         self.inputs: dict = {}
@@ -88,6 +97,7 @@ class RTDEServer:
         self._threads: list[threading.Thread] = []
         self._listeners: list[socket.socket] = []
         self._t0 = time.monotonic()
+        self._source_cache: tuple[float, dict] = (-1.0, {})
 
     # -- lifecycle ---------------------------------------------------------------------------
     def start(self, bind_retry_s: float = 0.0) -> RTDEServer:
@@ -165,6 +175,33 @@ class RTDEServer:
             self.set_robot_mode(ROBOT_MODE_POWER_OFF)
 
     @property
+    def robot_mode(self) -> int:
+        return self.modes.mode
+
+    @property
+    def delay_scale(self) -> float:
+        return self.modes.delay_scale
+
+    def set_speed_fraction(self, fraction: float) -> None:
+        """The pendant's speed slider: the arm moves at that share of each move's speed."""
+        self.speed_fraction = min(1.0, max(0.01, float(fraction)))
+        if self.robot is not None and hasattr(self.robot, "set_speed_fraction"):
+            self.robot.set_speed_fraction(self.speed_fraction)
+
+    def claim_inputs(self, owner: str, names: list[str]) -> list[str]:
+        """Give ``owner`` (an RTDE session) the input registers ``names``; returns those another
+        owner holds (then nothing is claimed: the controller answers IN_USE for them)."""
+        with self._lock:
+            taken = [n for n in names if self.held_registers.get(n, owner) != owner]
+            if not taken:
+                self.held_registers.update({n: owner for n in names})
+            return taken
+
+    def release_inputs(self, owner: str) -> None:
+        with self._lock:
+            self.held_registers = {n: o for n, o in self.held_registers.items() if o != owner}
+
+    @property
     def robot(self):
         """The robot the controller drives (a state source's ``.robot``), or None."""
         return getattr(self.state_source, "robot", None)
@@ -176,7 +213,7 @@ class RTDEServer:
             raise ValueError(f"robot mode {mode} is not one the loopback controller models")
         if mode != ROBOT_MODE_RUNNING and self.robot is not None:
             self.robot.stop()
-        self.robot_mode = mode
+        self.modes.set(mode)
         if mode != ROBOT_MODE_RUNNING:
             self.stop_program(f"robot mode {ROBOT_MODES[mode]}")
 
@@ -231,6 +268,7 @@ class RTDEServer:
         """The variables the next data package carries."""
         values = {
             "timestamp": time.monotonic() - self._t0,
+            "target_speed_fraction": self.speed_fraction,
             "robot_mode": ROBOT_MODE_RUNNING,
             "safety_mode": SAFETY_MODE_NORMAL,
             "safety_status": SAFETY_MODE_NORMAL,
@@ -238,13 +276,12 @@ class RTDEServer:
             "robot_status_bits": ROBOT_STATUS_POWER_ON,
             "runtime_state": RUNTIME_STATE_STOPPED,
             "speed_scaling": 1.0,
-            "target_speed_fraction": 1.0,
             "joint_mode": [255] * 6,  # JOINT_RUNNING_MODE
         }
         program = self.program
         # the program's answers first: a package saying a command is done shows the state after it
         registers = program.outputs() if program is not None else {}
-        values.update(self.state_source() or {})
+        values.update(self._source_values())
         if "actual_q" in values and "target_q" not in values:
             values["target_q"] = values["actual_q"]
         if "actual_TCP_pose" in values and "target_TCP_pose" not in values:
@@ -252,14 +289,25 @@ class RTDEServer:
         if self.fault is not None:
             values.update(FAULTS[self.fault])
             values["safety_status"] = FAULTS[self.fault]["safety_mode"]
-        if program is not None or self.robot_mode != ROBOT_MODE_RUNNING:  # else the source's words stand
+        mode = self.robot_mode
+        if program is not None or mode != ROBOT_MODE_RUNNING:  # else the source's words stand
             running = self.program_running()
-            values["robot_mode"] = self.robot_mode
+            values["robot_mode"] = mode
             values["runtime_state"] = RUNTIME_STATE_PLAYING if running else RUNTIME_STATE_STOPPED
-            values["robot_status_bits"] = ((ROBOT_STATUS_POWER_ON if self.robot_mode != ROBOT_MODE_POWER_OFF else 0)
+            values["robot_status_bits"] = ((ROBOT_STATUS_POWER_ON if mode != ROBOT_MODE_POWER_OFF else 0)
                                            | (ROBOT_STATUS_PROGRAM_RUNNING if running else 0))
         values.update(registers)
         return values
+
+    def _source_values(self) -> dict:
+        """The state source's values, computed at most once per controller cycle however many
+        clients stream (the simulated arm's state costs milliseconds of Python on a loaded machine)."""
+        now = time.monotonic()
+        t, values = self._source_cache
+        if now - t >= 0.5 / self.max_frequency:
+            values = self.state_source() or {}
+            self._source_cache = (now, values)
+        return dict(values)
 
     # -- internals ---------------------------------------------------------------------------
     def _listen(self, port: int) -> socket.socket:
