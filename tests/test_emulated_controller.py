@@ -474,7 +474,7 @@ def test_a_protective_stop_mid_move_backs_off_and_the_move_is_not_sent_again(ur_
 
     start = robot.state().T_base_tcp
     T = _nudge(robot, dx=-0.04)
-    sent = len(sp.command("targets").split(";"))
+    sent = len([t for t in sp.command("targets").split(";") if t])
     pendant = _once_moving(robot, sp, "fault protective_stop")
     try:
         made = guard.move(Limiter, T, 0)
@@ -484,5 +484,55 @@ def test_a_protective_stop_mid_move_backs_off_and_the_move_is_not_sent_again(ur_
     assert "protective stop ended the move" in events[-1][1] and "backed off" in events[-1][1]
     # the arm went back to where the move started; the target was sent once, then the way back
     assert np.abs(robot.state().T_base_tcp[:3, 3] - start[:3, 3]).max() < 1e-3
-    targets = sp.command("targets").split(";")[sent - 1:]
+    targets = [t for t in sp.command("targets").split(";") if t][sent:]
     assert len(targets) == 2, targets
+
+
+def test_the_speed_slider_scales_the_move_deadline_and_is_reported(ur_cell):
+    """At 30 % a move takes 1/0.3 times its planned time: with a deadline of twice the plan + 0.2 s
+    it would have been stopped and skipped; the driver counts the controller's time at the slider's
+    speed, so the move completes, and the session's guard says the slider is low (once)."""
+    import dataclasses
+
+    from hybrid_handeye.acquire.faults import FaultGuard
+
+    sp, robot = ur_cell
+    said, events = [], []
+    guard = FaultGuard(robot, None, simulated=True, wait_s=0.1, progress=said.append,
+                       event=lambda kind, *a: events.append(kind), sleep=time.sleep)
+
+    class Limiter:
+        move_to = staticmethod(lambda T: robot.move_to(T, 0.05, 0.5))
+
+    settings = robot.settings
+    sp.command("slider 0.3")
+    try:
+        assert _wait(lambda: abs(robot.speed_fraction() - 0.3) < 1e-9)
+        robot.settings = dataclasses.replace(settings, move_timeout_margin_s=0.2)  # plan 1.2 s: 2.6 s at 100 %
+        t0 = time.monotonic()
+        T = _nudge(robot, dx=0.05)
+        assert guard.move(Limiter, T, 0) and guard.move(Limiter, _nudge(robot, dx=-0.05), 0)
+        assert time.monotonic() - t0 > 2 * 2.6  # each took longer than its unscaled deadline
+    finally:
+        robot.settings = settings
+        sp.command("slider 1")
+    assert events == ["note"] and "speed slider is at 30%" in said[0]
+
+
+def test_a_5_4_controller_without_get_robot_model_still_names_the_arm(tmp_path):
+    """PolyScope 5.4 answers 'could not understand' to 'get robot model' and 'get serial number':
+    the driver does not ask, and reads the model from the RTDE stream (the joints and pose the
+    controller reports, through the e-Series tables)."""
+    import yaml
+    from hybrid_handeye.drivers.ur import URRobot
+
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump({"robot": {"driver": "ur", "host": "127.0.0.1", "sim": {"model": "UR5e"}}}))
+    with emulated_controller(rig=str(rig), perfect_robot=False, controller_version="5.4.3.0") as sp:
+        with URRobot({"driver": "ur", "host": sp.host}) as robot:
+            info = robot.info()
+        asked = sp.command("dashboard").split("|")
+    assert info.model == "UR5" and info.controller_version.startswith("5.4.3")
+    assert info.extra["model_from"].startswith("RTDE kinematics")
+    assert "get robot model" not in asked and "get serial number" not in asked and "PolyscopeVersion" in asked
+    assert not info.serial.startswith("could not")
