@@ -192,9 +192,13 @@ def test_every_fault_mid_move_pauses_until_the_operator_confirms_and_no_sample_i
     # every fault was injected, the session asked the operator and went on after the Enter
     assert [entry[0] for entry in log] == [command for _, command, _, _ in FAULTS], log
     assert all(len(entry) == 4 for entry in log), log
-    # ... each one mid-move: the interrupted move was sent again once the fault was cleared
+    # ... each one mid-move: the interrupted move was sent again once the fault was cleared, except
+    # after a protective stop (the move may have caused it): the arm backed off to where it started
     for command, sent, _, _ in log:
-        assert np.allclose(targets[sent - 1][1], targets[sent][1], atol=1e-9), (command, sent)
+        again = np.allclose(targets[sent - 1][1], targets[sent][1], atol=1e-9)
+        assert again == (command != "fault protective_stop"), (command, sent)
+        if not again:
+            assert np.abs(targets[sent][1] - targets[sent - 2][1]).max() < 2e-3  # back to the move's start
     rec = open_recording(out)
     assert rec.complete
     # none lost, none twice: every planned sample of every group, each index once
@@ -209,8 +213,11 @@ def test_every_fault_mid_move_pauses_until_the_operator_confirms_and_no_sample_i
     said = [line for line in lines if line.endswith("; pausing") or line == RESUMED]
     assert [line == RESUMED for line in said] == [False, True] * len(FAULTS), said
     assert session.summary.events["fault"] == session.summary.events["resume"] == len(FAULTS)
-    # no pose was given up for a fault (a view the judge rejects is replaced, as without faults)
+    # no pose was given up for a fault but the protective stop's (a view the judge rejects, and that
+    # pose, are replaced, as without faults)
     skips = [e.message for e in rec.events if e.kind == "skip"]
+    assert [m for m in skips if "protective stop ended the move" in m and "backed off" in m], skips
+    skips = [m for m in skips if "protective stop ended the move" not in m]
     assert not [m for m in skips if "robot faults" in m or any(re.search(why, m) for *_, why in FAULTS)], skips
 
 
