@@ -179,7 +179,7 @@ class SimRobot(Robot):
         self.rot_speed = sim.rot_speed
         self.rot_acceleration = sim.rot_acceleration
         self.max_joint_speed = sim.max_joint_speed
-        self.speed_fraction = 1.0  # the pendant's speed slider (an emulated controller sets it)
+        self._slider = 1.0  # the pendant's speed slider (an emulated controller sets it)
         q0 = np.array(DEFAULT_START_JOINTS if sim.start_joints is None else sim.start_joints, dtype=float)
         if not self.kin.within_limits(q0):
             raise DriverError(f"rig file: robot.sim.start_joints must be six joint angles (rad) inside the joint "
@@ -435,7 +435,7 @@ class SimRobot(Robot):
                               "move slower or choose another target.")
         # the move starts once planned (planning takes wall time, i.e. simulated time too)
         return _Motion(t0=self.clock.now(), duration=duration, profile=profile, s_samples=s, q_samples=qs,
-                       scale=max(scale, 1e-9), rate=self.speed_fraction)
+                       scale=max(scale, 1e-9), rate=self._slider)
 
     def _halt(self) -> None:
         if self._motion is not None:
@@ -461,9 +461,9 @@ class SimRobot(Robot):
         their speed."""
         with self._lock:
             now = self._update()
-            self.speed_fraction = min(1.0, max(0.01, float(fraction)))
+            self._slider = min(1.0, max(0.01, float(fraction)))
             if self._motion is not None:
-                self._motion.rescale(now, self.speed_fraction)
+                self._motion.rescale(now, self._slider)
 
     # ------------------------------------------------------------------ freedrive and operator
     def set_freedrive(self, enabled: bool) -> None:
