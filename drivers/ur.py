@@ -11,31 +11,29 @@ be in remote control on e-Series); pass ``control=False`` (or ``control: false``
 file) for a read-only connection that uploads nothing, e.g. to list the robot or to record
 poses while the operator moves the arm with the pendant's freedrive button.
 
-Settings: the rig file's ``robot`` section, parsed into :class:`drivers.ur_settings.URSettings`
-(its docstring lists the keys).
+Settings: :class:`drivers.ur_settings.URSettings`. Parts: :mod:`drivers.ur_probe` (reaching the
+controller), :mod:`drivers.ur_state` (pose format, staleness, the move clock), :mod:`drivers.ur_safety`
+(fault words, the dashboard), :mod:`drivers.ur_identity` (model and version queries). Moves are sent
+asynchronously and waited for in Python, so Ctrl-C, a fault or a lost link stops the arm with ``stopL``.
 
-The driver's parts: :mod:`drivers.ur_settings` (the settings), :mod:`drivers.ur_probe` (reaching
-the controller, version probing), :mod:`drivers.ur_state` (the pose format, stream staleness),
-:mod:`drivers.ur_safety` (fault words, the dashboard); this module is the :class:`URRobot`.
-
-Moves are sent with ``moveL(..., asynchronous=True)`` and waited for in Python until the arm is
-still at the target, so Ctrl-C (or a fault, a lost link, a move that never ends) stops the arm
-with ``stopL`` instead of leaving it to finish.
-
-Faults: a protective or emergency stop (``safety_status_bits`` / ``safety_mode``) shows in
-``state().fault`` (``"protective_stop"``, ``"emergency_stop"``, ...) and makes
+Faults, named by what happened (:class:`drivers.errors.RobotFault` ``kind``): a protective or
+emergency stop (``safety_status_bits`` / ``safety_mode``) shows in ``state().fault`` and makes
 :meth:`URRobot.move_to`, :meth:`URRobot.set_freedrive` and :meth:`URRobot.check` raise
-:class:`drivers.errors.RobotFault` with what to do. A lost connection is noticed twice over,
-because ``ur_rtde``'s getters keep returning the last cached packet after a drop: the client
-must report ``isConnected()`` and the controller timestamp must advance within
-``stale_timeout_s``; otherwise :meth:`URRobot.state` raises ``RobotFault``, and
-:meth:`URRobot.reconnect` re-establishes the link. The control interface runs in a child
-process (:mod:`drivers.ur_control` says why: ur_rtde 1.6.5's own reconnect after a dropped link
-crashes the process that hosts it); a dropped link ends that process, :meth:`URRobot.state`
-raises ``RobotFault`` and :meth:`URRobot.reconnect` starts a new one, whose program upload stops
-whatever the old one left running. An unreachable host fails in
-``connect_timeout_s`` with a :class:`drivers.errors.DriverError` naming the host and what to
-check.
+``RobotFault`` with what to do (``sent`` says whether it ended a move that had been sent); a move the
+controller refuses (its program ends as the move is sent, the arm still) is
+:class:`drivers.errors.MoveRejected`; a stop from the pendant mid-move is ``program_stopped``. The
+arm passing through a robot mode on its way to RUNNING (booting, releasing its brakes) is waited for.
+``ur_rtde``'s getters keep returning the last cached packet after a drop: the client must report
+``isConnected()`` (else ``link_lost``), and a controller clock that stops advancing for
+``stale_timeout_s`` is a stall, waited out for ``stall_timeout_s`` before it is a ``stall`` fault.
+Move deadlines are counted in the controller's time at the speed slider's setting
+(:meth:`URRobot.speed_fraction`). The control interface runs in a child process
+(:mod:`drivers.ur_control` says why: ur_rtde 1.6.5's own reconnect after a dropped link crashes the
+process that hosts it); a dropped link ends that process, :meth:`URRobot.state` raises
+``RobotFault`` and :meth:`URRobot.reconnect` starts a new one, whose program upload stops whatever
+the old one left running. The upper RTDE register range (``upper_range_registers``) is ur_rtde's
+``FLAG_UPPER_RANGE_REGISTERS``; an input register another client holds is named (``IN_USE``).
+An unreachable host fails in ``connect_timeout_s`` with a :class:`drivers.errors.DriverError`.
 """
 
 from __future__ import annotations

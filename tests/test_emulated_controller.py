@@ -536,3 +536,47 @@ def test_a_5_4_controller_without_get_robot_model_still_names_the_arm(tmp_path):
     assert info.extra["model_from"].startswith("RTDE kinematics")
     assert "get robot model" not in asked and "get serial number" not in asked and "PolyscopeVersion" in asked
     assert not info.serial.startswith("could not")
+
+
+def test_a_command_the_emulator_does_not_carry_out_is_refused_not_ignored(cell):
+    """ur_rtde's speedL does not wait for the script, so it returns True; the emulator ends the
+    program with a runtime error naming the command (as a controller stops on an error), so the
+    next call fails instead of the arm silently doing nothing."""
+    sp, c, r = cell
+    assert _wait(c.isProgramRunning) or (c.reuploadScript() and _wait(c.isProgramRunning))
+    c.speedL([0.01, 0, 0, 0, 0, 0], 0.5, 0.1)
+    assert _wait(lambda: not c.isProgramRunning())
+    assert "runtime error" in sp.command("program") and "does not emulate" in sp.command("program")
+    assert not c.servoL([0.1] * 6, 0.1, 0.1, 0.008, 0.1, 300)
+    assert c.reuploadScript() and _wait(c.isProgramRunning)
+
+
+def test_a_data_stall_mid_move_is_waited_out_not_a_fault(ur_cell):
+    """The stream stops for 1.2 s mid-move while the link stays up (a loaded machine): with a
+    stale timeout of 0.3 s the driver waits for fresh data instead of faulting; the move completes,
+    nothing is skipped or paused for, and the stall is counted."""
+    import dataclasses
+
+    from hybrid_handeye.acquire.faults import FaultGuard
+
+    sp, robot = ur_cell
+    events = []
+    guard = FaultGuard(robot, None, simulated=True, wait_s=0.1, progress=lambda m: None,
+                       event=lambda kind, *a: events.append(kind), sleep=time.sleep)
+
+    class Limiter:
+        move_to = staticmethod(lambda T: robot.move_to(T, 0.05, 0.5))
+
+    settings, stalls = robot.settings, len(robot.stalls)
+    robot.settings = dataclasses.replace(settings, stale_timeout_s=0.3)
+    try:
+        T = _nudge(robot, dy=0.04)
+        pendant = _once_moving(robot, sp, "pause", "resume", gap_s=1.2)
+        try:
+            assert guard.move(Limiter, T, 0)
+        finally:
+            pendant.join(15)
+    finally:
+        robot.settings = settings
+    assert events == [] and len(robot.stalls) > stalls and max(robot.stalls[stalls:]) > 0.9
+    assert np.abs(robot.state().T_base_tcp[:3, 3] - T[:3, 3]).max() < 1e-3

@@ -77,6 +77,7 @@ FAULTS = (
     (10, "drop", (), r"lost the (RTDE|control) connection|stopped sending fresh data"),
 )
 OPERATOR_S = 60.0  # bound on each wait of the injector and of the operator's terminal
+REFUSED = 13  # the arm's target the controller refuses as a runtime error, after the faults' moves
 
 
 class Terminal:
@@ -115,6 +116,7 @@ def _inject_faults(sp, lines: list[str], terminal: Terminal, done: threading.Eve
 
     for after, command, _, _ in FAULTS:  # armed in the controller: it sees the move start at once
         sp.command(f"after {after} {command}")
+    sp.command(f"refuse {REFUSED}")  # and the controller refuses one move (a runtime error)
     asked = 0  # prompts seen up to the last Enter: any later one belongs to the next fault
     for resumed, (after, command, pendant, _) in enumerate(FAULTS):  # each fault resumes once
         sent = after
@@ -398,3 +400,16 @@ def test_sim_robot_refuses_a_rig_whose_host_is_not_loopback(tmp_path, capsys):
     rig.write_text(yaml.safe_dump(raw))
     assert main(["sim-robot", "--rig", str(rig), "--host", "127.0.0.1"]) == 2
     assert "robot.sim.kinematic_error.link_mm" in capsys.readouterr().err
+
+
+def test_a_move_the_controller_refuses_is_skipped_with_a_note_and_never_sent_again(auto):
+    _, _, session, lines, out, targets, _, _ = auto
+    refused = targets[REFUSED - 1]
+    assert not refused[0]  # the controller refused it (its program ended with a runtime error)
+    assert not [t for t in targets[REFUSED:] if np.allclose(t[1], refused[1], atol=1e-9)]  # never again
+    rec = open_recording(out)
+    notes = [e for e in rec.events if e.kind == "skip" and "refused the move, not sent again" in e.message]
+    assert len(notes) == 1 and np.allclose(tf.T_from_pose6(notes[0].data["target"]), refused[1], atol=1e-6)
+    # not taken for a stop: no prompt, no pause for it (the faults' pauses only)
+    assert session.summary.events["fault"] == len(FAULTS)
+    assert sum(line.endswith("; pausing") for line in lines) == len(FAULTS)

@@ -53,8 +53,9 @@ from hybrid_handeye.drivers.base import Robot, RobotInfo, RobotState
 from hybrid_handeye.drivers.errors import DriverError, RobotFault
 from hybrid_handeye.drivers.sim.clock import CLOCKS, SimClock
 from hybrid_handeye.drivers.sim.faults import FAULT_KINDS, FAULTS
+from hybrid_handeye.drivers.sim.motion import Motion, trapezoid
 from hybrid_handeye.drivers.sim.robot_settings import DEFAULT_START_JOINTS, SimRobotSettings
-from hybrid_handeye.kinematics import ArmKinematics
+from hybrid_handeye.kinematics import ArmKinematics, fk
 from hybrid_handeye.ur_arms import ARMS, controller_identity
 from scipy.spatial.transform import Rotation, Slerp
 
@@ -72,84 +73,6 @@ class CommandedTarget:
     controller_time_s: float
     accepted: bool
     reason: str = ""
-
-
-def trapezoid(distance: float, vmax: float, amax: float):
-    """Duration and normalised position s(t) in [0, 1] of a rest-to-rest trapezoidal profile."""
-    if distance <= 0:
-        return 0.0, lambda t: 1.0
-    if distance <= vmax * vmax / amax:  # triangular: never reaches vmax
-        ta = np.sqrt(distance / amax)
-        vpeak, tc = amax * ta, 0.0
-    else:
-        ta = vmax / amax
-        vpeak, tc = vmax, distance / vmax - vmax / amax
-    total = 2 * ta + tc
-
-    def s(t: float) -> float:
-        if t <= 0:
-            return 0.0
-        if t >= total:
-            return 1.0
-        if t < ta:
-            d = 0.5 * amax * t * t
-        elif t < ta + tc:
-            d = 0.5 * amax * ta * ta + vpeak * (t - ta)
-        else:
-            r = total - t
-            d = distance - 0.5 * amax * r * r
-        return min(1.0, max(0.0, d / distance))
-
-    return total, s
-
-
-@dataclass
-class _Motion:
-    """A move along sampled joints: its profile s(tau) over the move's own time tau, which runs at
-    ``rate`` simulated seconds per second from ``tau0`` at ``t0`` (the speed slider rescales it)."""
-
-    t0: float
-    duration: float  # in the move's own time
-    profile: object  # s(tau)
-    s_samples: np.ndarray  # (n,)
-    q_samples: np.ndarray  # (n, 6)
-    scale: float = 1.0  # the path's length in the unit its speed limit is in (m, or rad for a turn)
-    rate: float = 1.0
-    tau0: float = 0.0
-
-    def tau(self, t: float) -> float:
-        return self.tau0 + self.rate * (t - self.t0)
-
-    @property
-    def end(self) -> float:
-        """The simulated time the move ends."""
-        return self.t0 + (self.duration - self.tau0) / self.rate
-
-    def rescale(self, t: float, rate: float) -> None:
-        self.tau0, self.t0, self.rate = self.tau(t), t, rate
-
-    def s_at(self, t: float) -> float:
-        return float(self.profile(min(self.tau(t), self.duration)))
-
-    def joints_at(self, t: float) -> np.ndarray:
-        s = self.s_at(t)
-        return np.array([np.interp(s, self.s_samples, self.q_samples[:, j]) for j in range(6)])
-
-    def stopping(self, t: float, deceleration: float) -> _Motion | None:
-        """The same path from ``t`` on, slowing down at ``deceleration`` (m/s^2, or rad/s^2 for a
-        turn) to a stop; None when the arm is not moving along it."""
-        s0, h = self.s_at(t), 1e-3
-        ds = (self.s_at(t + h) - self.s_at(max(self.t0, t - h))) / (t + h - max(self.t0, t - h))
-        if ds <= 0 or deceleration <= 0:
-            return None
-        a_s = deceleration / self.scale
-        t_stop = ds / a_s
-        s_end = min(1.0, s0 + 0.5 * ds * t_stop)
-
-        def profile(u: float) -> float:
-            return s_end if u >= t_stop else min(1.0, s0 + ds * u - 0.5 * a_s * u * u)
-
-        return _Motion(t, t_stop, profile, self.s_samples, self.q_samples, self.scale)
 
 
 class SimRobot(Robot):
@@ -186,7 +109,7 @@ class SimRobot(Robot):
                               f"limits, got {q0.tolist()!r}.")
         self._lock = threading.RLock()
         self._q = q0.copy()
-        self._motion: _Motion | None = None
+        self._motion: Motion | None = None
         self._fault: str | None = None
         self._pending: list[tuple[float, str]] = []  # (sim time, fault kind or "disconnect")
         self._connected = False
@@ -297,19 +220,29 @@ class SimRobot(Robot):
         w = Rotation.from_matrix(Tb[:3, :3] @ Ta[:3, :3].T).as_rotvec() / (2 * dt)
         return np.concatenate([(Tb[:3, 3] - Ta[:3, 3]) / (2 * dt), w])
 
-    def rtde_values(self) -> dict:
+    def rtde_values(self, dt: float = 1e-3) -> dict:
         """The physical state as RTDE output variables (UR's names and units), e.g. the
         ``state_source`` of :class:`drivers.sim.controller.RTDEServer`; a fault sets ``safety_mode``
-        and ``safety_status_bits`` as the controller does."""
-        st = self.snapshot()
-        pose = tf.pose6_from_T(st.T_base_tcp).tolist()
-        qd = self.joint_velocities().tolist()
-        twist = self.tcp_velocity().tolist()
-        values = {"timestamp": st.controller_time_s, "actual_q": st.joints.tolist(), "actual_qd": qd,
-                  "actual_TCP_pose": pose, "actual_TCP_speed": twist, "target_q": st.joints.tolist(),
-                  "target_qd": qd, "target_TCP_pose": pose, "target_TCP_speed": twist}
-        if st.fault is not None:
-            values.update(FAULTS.get(st.fault, {}))
+        and ``safety_status_bits`` as the controller does. One instant for every value, and the
+        poses at it and ``dt`` either side in one batched forward kinematics (the emulator streams
+        this at up to 500 Hz)."""
+        with self._lock:
+            now = self._update()
+            m, fault = self._motion, self._fault
+            qs = np.stack([m.joints_at(t) for t in (now, now - dt, now + dt)]) if m is not None else self._q[None]
+            Ts = fk(qs, self.kin.params) @ self.kin.T_flange_tcp
+            T = self.arm_error.read(Ts[0], self._reading_rng)
+        q, qd, twist = qs[0], np.zeros(6), np.zeros(6)
+        if m is not None:
+            qd = (qs[2] - qs[1]) / (2 * dt)
+            twist = np.concatenate([(Ts[2, :3, 3] - Ts[1, :3, 3]) / (2 * dt),
+                                    tf.log_so3(Ts[2, :3, :3] @ Ts[1, :3, :3].T) / (2 * dt)])
+        pose = tf.pose6_from_T(T).tolist()
+        values = {"timestamp": now, "actual_q": q.tolist(), "actual_qd": qd.tolist(), "actual_TCP_pose": pose,
+                  "actual_TCP_speed": twist.tolist(), "target_q": q.tolist(), "target_qd": qd.tolist(),
+                  "target_TCP_pose": pose, "target_TCP_speed": twist.tolist()}
+        if fault is not None:
+            values.update(FAULTS.get(fault, {}))
         return values
 
     def state(self) -> RobotState:
@@ -375,7 +308,7 @@ class SimRobot(Robot):
                 raise DriverError(f"the simulated robot was still moving after {timeout_s} s.")
             self.clock.wait_until(until)
 
-    def _plan(self, T: np.ndarray, speed: float, acceleration: float, rotation: tuple[float, float]) -> _Motion:
+    def _plan(self, T: np.ndarray, speed: float, acceleration: float, rotation: tuple[float, float]) -> Motion:
         if self._fault is not None:
             raise RobotFault(f"the robot is in a {self._fault.replace('_', ' ')}; clear it before moving.")
         if self._freedrive:
@@ -434,7 +367,7 @@ class SimRobot(Robot):
                               f"(limit {self.max_joint_speed:.2f}) near {where} m, close to a singularity; "
                               "move slower or choose another target.")
         # the move starts once planned (planning takes wall time, i.e. simulated time too)
-        return _Motion(t0=self.clock.now(), duration=duration, profile=profile, s_samples=s, q_samples=qs,
+        return Motion(t0=self.clock.now(), duration=duration, profile=profile, s_samples=s, q_samples=qs,
                        scale=max(scale, 1e-9), rate=self._slider)
 
     def _halt(self) -> None:

@@ -98,12 +98,15 @@ def _control(server: RTDEServer, line: str) -> str:
 
 
 AFTER_WAIT_S = 300.0  # an armed 'after' gives up when the arm has not been sent that many targets by then
+AFTER_UNDER_WAY_S = 0.1  # ... and acts this long after the arm set off: mid-move, the arm well on its way
 
 
 def _after(server: RTDEServer, robot, n: int, line: str) -> None:
     """Carry out ``line`` once ``robot`` has been sent its ``n``-th target and is moving towards it
-    (at most 0.5 s after the target arrived; polled every 2 ms here, in the controller, so that a
-    fault test hits the move it means even on a loaded machine). Bounded by AFTER_WAIT_S."""
+    (at most 0.5 s after the target arrived, then AFTER_UNDER_WAY_S more; polled every 2 ms here, in
+    the controller, so that a fault test hits the move it means even on a loaded machine, after the
+    move was taken and the arm has left: a stop as the move is sent looks like a refusal). Bounded by
+    AFTER_WAIT_S."""
     deadline = time.monotonic() + AFTER_WAIT_S
     while len(robot.commanded_targets) < n:
         if time.monotonic() > deadline:
@@ -112,6 +115,7 @@ def _after(server: RTDEServer, robot, n: int, line: str) -> None:
     moving_by = time.monotonic() + 0.5
     while not robot.is_moving() and time.monotonic() < moving_by:
         time.sleep(0.002)
+    time.sleep(AFTER_UNDER_WAY_S)
     try:
         _control(server, line)
     except (ValueError, IndexError, DriverError):
