@@ -184,6 +184,12 @@ class SimRobot(Robot):
         """The true arm's TCP pose at ``t`` (what the cameras see)."""
         return self.true_kin.fk(self.joints_at(t))
 
+    def current_fault(self) -> str | None:
+        """The fault now (cheap: no pose, no reading drawn), whatever the connection state."""
+        with self._lock:
+            self._update()
+            return self._fault
+
     def is_moving(self) -> bool:
         with self._lock:
             self._update()

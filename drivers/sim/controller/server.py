@@ -261,6 +261,8 @@ class RTDEServer:
         robot = getattr(self.state_source, "robot", None)
         if robot is None:
             return None
+        if hasattr(robot, "current_fault"):  # the simulated arm: without computing its pose
+            return robot.current_fault()
         snap = getattr(robot, "snapshot", None) or robot.state
         return snap().fault
 
