@@ -25,6 +25,9 @@ INTR = {"size": [640, 480], "K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]], "dis
     ("dashboard_port", "x"),
     ("dashboard_port", 70000),
     ("tcp_offset", [0, 0, 0]),
+    ("upper_range_registers", "true"),  # a quoted flag is refused, never taken as on
+    ("stall_timeout_s", 0),
+    ("mode_wait_s", -1),
 ])
 def test_ur_settings(key, value):
     with pytest.raises(DriverError, match=f"robot.{key}"):
@@ -37,6 +40,9 @@ def test_ur_settings_accept_the_documented_values():
     assert r.control is False and r.settings.frequency == 500.0 and r.settings.dashboard_port is None
     assert r.settings.tcp_offset == (0.0, 0.0, 0.1, 0.0, 0.0, 0.0) and r.settings.stale_timeout_s == 1.0
     assert URRobot({"host": "h"}).control is True
+    r = URRobot({"host": "h", "upper_range_registers": True, "stall_timeout_s": 4, "mode_wait_s": 30})
+    assert r.settings.upper_range_registers is True and r.settings.stall_timeout_s == 4.0
+    assert URRobot({"host": "h"}).settings.upper_range_registers is False
 
 
 @pytest.mark.parametrize("key, value", [
