@@ -1,7 +1,7 @@
 """How well the emulated UR controller keeps its RTDE rate (issue 19's "a stream that keeps
 125/500 Hz timing on a loaded 2-core machine"): the emulator in its own process with the simulated
 UR5 moving back and forth, the two clients a session has (ur_rtde's receive and control
-interfaces), for ``--seconds``. Printed: the packages the emulator sent per second against the
+interfaces, through the UR driver), for ``--seconds``. Printed: the packages the emulator sent per second against the
 rate asked (2 x 500 Hz on a 5.x controller, 2 x 125 Hz on a 3.x), the receive side's gaps between
 distinct packages and how far its freshest package lags the host clock (the staleness a session's
 driver sees), and the machine's load average. A report, not a test: exits 0.
@@ -24,37 +24,44 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def measure(version: str, seconds: float) -> dict:
-    import rtde_control
-    import rtde_receive
+    import threading
+
+    from hybrid_handeye.drivers.ur import URRobot
 
     from tests.fakes.rtde import emulated_controller
 
     with emulated_controller(controller_version=version) as sp:
-        control = rtde_control.RTDEControlInterface(sp.host)
-        receive = rtde_receive.RTDEReceiveInterface(sp.host)
+        # the session's driver: ur_rtde's receive interface here, its control interface in a child process
+        robot = URRobot({"driver": "ur", "host": sp.host, "stall_timeout_s": 30.0})
+        robot.connect()
+        done = threading.Event()
+
+        def back_and_forth():  # the arm moving, as in a session: what costs the emulator most
+            T0 = robot.state().T_base_tcp
+            leg = 0
+            while not done.is_set():
+                leg += 1
+                T = T0.copy()
+                T[0, 3] += 0.05 * (leg % 2)
+                robot.move_to(T, 0.1, 0.5)
+
+        mover = threading.Thread(target=back_and_forth, daemon=True)
         try:
-            pose = list(receive.getActualTCPPose())
             sent0, t0 = _sent(sp), time.monotonic()
-            stamps, seen, last, leg, sent_at = [], [], None, 0, 0.0  # leg: moves sent
+            mover.start()
+            stamps, seen, last = [], [], None
             while time.monotonic() < t0 + seconds:
-                still = max(abs(v) for v in receive.getActualQd()) < 1e-3
-                if still and time.monotonic() > sent_at + 0.3:  # back and forth along x, as a session moves
-                    leg += 1
-                    target = list(pose)
-                    target[0] += 0.05 * (leg % 2)
-                    control.moveL(target, 0.1, 0.5, True)
-                    sent_at = time.monotonic()
-                ts = receive.getTimestamp()
-                if ts != last:
-                    stamps.append(ts)
+                st = robot.state()
+                if st.controller_time_s != last:
+                    stamps.append(st.controller_time_s)
                     seen.append(time.monotonic())
-                    last = ts
-                time.sleep(0.001)
+                    last = st.controller_time_s
+                time.sleep(0.004)  # a session reads the state about this often
             sent = (_sent(sp) - sent0) / (time.monotonic() - t0)
         finally:
-            control.stopScript()
-            control.disconnect()
-            receive.disconnect()
+            done.set()
+            mover.join(30)
+            robot.close()
     stamps, seen = np.array(stamps), np.array(seen)
     lag = (seen - seen[0]) - (stamps - stamps[0])
     lag -= lag.min()

@@ -64,14 +64,20 @@ class MoveWatch:
     progress word (``getAsyncOperationProgressEx``) says the operation ended while the arm is
     still and not at the target (seen twice 50 ms apart, so a package in flight cannot fool it)."""
 
+    CHECK_EVERY_S = 0.02  # each look is two calls to the control process: not at every state read
+
     def __init__(self, ctl):
         self.ctl = ctl
         self._since: float | None = None
+        self._looked = -1.0
 
     def abandoned(self, moving: bool) -> str:
         ctl = self.ctl
         if ctl is None or not hasattr(ctl, "getAsyncOperationProgressEx"):
             return ""
+        if time.monotonic() - self._looked < self.CHECK_EVERY_S:
+            return ""
+        self._looked = time.monotonic()
         if not ctl.isProgramRunning():
             why = "the control program stopped"
         elif not moving and not ctl.getAsyncOperationProgressEx().isAsyncOperationRunning():
