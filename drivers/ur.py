@@ -89,7 +89,6 @@ class URRobot(Robot):
         self._clock = ClockWatch()
         self._freedrive = False
         self._program_lost = False  # a move was abandoned because the control script stopped
-        self._version: tuple[int, ...] = ()
         self.stalls: list[float] = []  # the data stalls waited out (s; the latest 100)
 
     # -- connection --------------------------------------------------------------------------
@@ -98,7 +97,6 @@ class URRobot(Robot):
             return
         version = rtde_controller_version(self.host, self.settings.connect_timeout_s,
                                           data_timeout_s=self._data_timeout())
-        self._version = tuple(version)
         import rtde_receive
 
         try:
@@ -117,6 +115,7 @@ class URRobot(Robot):
             raise
 
     def _connect_control(self) -> None:
+        self._wait_for_passing_mode()  # a booting arm runs no program yet, but will
         fault = self.state().fault  # a powered-off or stopped arm runs no program: say so at once
         if fault is not None:
             raise DriverError(f"connected to the UR controller at {self.host} but it cannot run the control "
