@@ -580,3 +580,23 @@ def test_a_data_stall_mid_move_is_waited_out_not_a_fault(ur_cell):
         robot.settings = settings
     assert events == [] and len(robot.stalls) > stalls and max(robot.stalls[stalls:]) > 0.9
     assert np.abs(robot.state().T_base_tcp[:3, 3] - T[:3, 3]).max() < 1e-3
+
+
+def test_a_move_waits_while_the_arm_boots_and_releases_its_brakes():
+    """Power on and brake release at a controller's pace (delay scale 1: POWER_ON, BOOTING and
+    BACKDRIVE take 5 s together): a move asked for meanwhile waits for RUNNING, uploads the control
+    script again and is made; it is neither a fault nor refused."""
+    from hybrid_handeye.drivers.ur import URRobot
+    from hybrid_handeye.drivers.ur_safety import PASSING_MODES
+
+    with emulated_controller(delay_scale=1.0) as sp:
+        with URRobot({"driver": "ur", "host": sp.host}) as robot:
+            sp.command("power off")
+            assert _wait(lambda: robot.state().fault == "power_off")
+            sp.command("power release")  # the pendant: brake release from power off powers on first
+            assert _wait(lambda: int(robot._rx.getRobotMode()) in PASSING_MODES)
+            assert robot.state().fault is None  # passing: not a fault
+            T = _nudge(robot, dz=0.01)
+            robot.move_to(T, 0.25, 1.2)
+            assert int(robot._rx.getRobotMode()) == faults.ROBOT_MODE_RUNNING
+            assert np.abs(robot.state().T_base_tcp[:3, 3] - T[:3, 3]).max() < 1e-3
