@@ -12,6 +12,7 @@ import time
 import numpy as np
 import pytest
 from hybrid_handeye import transforms as tf
+from hybrid_handeye.drivers.errors import DriverError
 from hybrid_handeye.drivers.sim import faults
 from hybrid_handeye.drivers.sim.controller import protocol as wire
 from hybrid_handeye.drivers.sim.controller.program import DONE, READY, ControlProgram
@@ -101,7 +102,11 @@ def test_stop_script_faults_power_and_dashboard(cell):
     sp.command("fault protective_stop")
     assert _wait(r.isProtectiveStopped) and _wait(lambda: not c.isProgramRunning())
     assert not c.moveL(r.getActualTCPPose(), 0.1, 0.5)
-    assert dashboard_query(host, ["unlock protective stop"])["unlock protective stop"] == "Protective stop releasing"
+    # refused within 5 s of the stop (x the tests' delay scale 0.05: 0.25 s), then released
+    assert dashboard_query(host, ["unlock protective stop"])["unlock protective stop"].startswith(
+        "Cannot unlock protective stop until 5s after occurrence")
+    assert _wait(lambda: dashboard_query(host, ["unlock protective stop"])["unlock protective stop"]
+                 == "Protective stop releasing")
     assert _wait(lambda: not r.isProtectiveStopped())
     assert c.reuploadScript() and _wait(c.isProgramRunning)
     # recovery mode and e-stops are in the safety words
@@ -118,9 +123,13 @@ def test_stop_script_faults_power_and_dashboard(cell):
     c.reuploadScript()
     assert _wait(lambda: "refused: robot mode POWER_OFF" in sp.command("program"))
     assert not c.isProgramRunning()
-    replies = dashboard_query(host, ["power on", "robotmode", "brake release", "robotmode"])
+    # power on and brake release pass through the modes a UR passes, each for a while
+    seen = set()
+    replies = dashboard_query(host, ["power on", "robotmode", "brake release"])
     assert replies["power on"] == "Powering on" and replies["brake release"] == "Brake releasing"
-    assert replies["robotmode"] == "Robotmode: RUNNING"
+    assert replies["robotmode"] == "Robotmode: POWER_ON"
+    assert _wait(lambda: seen.add(r.getRobotMode()) or r.getRobotMode() == faults.ROBOT_MODE_RUNNING)
+    assert {4, 2, 6} <= seen  # POWER_ON, BOOTING, BACKDRIVE (no rest in IDLE: the release was queued)
     assert c.reuploadScript() and _wait(c.isProgramRunning)
     assert dashboard_query(host, ["running", "is in remote control"]) == {
         "running": "Program running: true", "is in remote control": "true"}
@@ -379,22 +388,39 @@ def test_driver_names_recovery_mode_and_robot_modes(ur_cell):
     robot.move_to(_nudge(robot, dz=0.01), 0.25, 1.2)
 
 
-def test_driver_disconnect_stops_the_control_script(ur_cell):
+def test_a_second_control_client_is_answered_in_use(ur_cell):
+    """The module's driver holds its input registers: a second control client is answered IN_USE
+    (ur_rtde's own error), which the driver names with its fix."""
     from hybrid_handeye.drivers.ur import URRobot
 
-    sp, _ = ur_cell
-    other = URRobot({"driver": "ur", "host": sp.host})
-    other.connect()  # its script replaces the module robot's; theirs is uploaded again when needed
-    assert "state=running" in sp.command("program")
-    other.close()
-    assert _wait(lambda: "ended='stopScript'" in sp.command("program"))
+    sp, robot = ur_cell
+    with pytest.raises(DriverError, match=r"answered IN_USE .*registers 0-23.*another RTDE client"):
+        URRobot({"driver": "ur", "host": sp.host}).connect()
+    robot.move_to(_nudge(robot, dz=0.005), 0.25, 1.2)  # the first one is undisturbed
+
+
+def test_registers_held_by_a_fieldbus_unit_are_in_use_and_the_upper_range_serves():
+    from hybrid_handeye.drivers.ur import URRobot
+
+    with emulated_controller() as sp:
+        sp.command("hold input_int_register_0 input_double_register_0")  # an EtherNet/IP adapter's
+        with pytest.raises(DriverError, match=r"IN_USE .*EtherNet/IP, PROFINET or MODBUS.*upper_range_registers: true"):
+            URRobot({"driver": "ur", "host": sp.host}).connect()
+        robot = URRobot({"driver": "ur", "host": sp.host, "upper_range_registers": True})
+        robot.connect()  # ur_rtde's script on registers 24-47
+        try:
+            assert robot.info().extra["upper_range_registers"] is True
+            robot.move_to(_nudge(robot, dz=0.01), 0.25, 1.2)
+            assert "movel" in sp.command("program")
+        finally:
+            robot.close()
+        assert _wait(lambda: "ended='stopScript'" in sp.command("program"))  # closing stops the script
 
 
 @pytest.mark.parametrize("fault, clear, cleared_by", [
     ("script_stop", None, "the guard"),                 # as from the pendant: uploaded again
-    ("fault protective_stop", None, "the guard"),       # unlocked through the dashboard
     ("fault emergency_stop", ("clear", "power on", "power release"), "the operator"),  # released, re-enabled
-    ("power off", ("power release",), "the operator"),  # powered on and brakes released
+    ("power off", ("power release",), "the operator"),  # powered on (on the way) and brakes released
 ])
 def test_a_fault_mid_move_pauses_and_the_move_is_made_after_it(ur_cell, fault, clear, cleared_by):
     from hybrid_handeye.acquire.faults import FaultGuard
@@ -433,3 +459,144 @@ def test_a_pose_the_controller_refuses_is_skipped_and_the_next_one_made(ur_cell)
     assert robot.reachable(far) is False
     assert not guard.move(Limiter, far, 0) and events == ["skip"]
     assert guard.move(Limiter, _nudge(robot, dz=-0.02), 0) and events == ["skip"]
+
+
+def test_a_protective_stop_mid_move_backs_off_and_the_move_is_not_sent_again(ur_cell):
+    from hybrid_handeye.acquire.faults import FaultGuard
+
+    sp, robot = ur_cell
+    events, said = [], []
+    guard = FaultGuard(robot, None, simulated=True, wait_s=0.5, progress=said.append,
+                       event=lambda kind, group, message, *a: events.append((kind, message)), sleep=time.sleep)
+
+    class Limiter:
+        move_to = staticmethod(lambda T: robot.move_to(T, 0.05, 0.5))
+
+    start = robot.state().T_base_tcp
+    T = _nudge(robot, dx=-0.04)
+    sent = len([t for t in sp.command("targets").split(";") if t])
+    pendant = _once_moving(robot, sp, "fault protective_stop")
+    try:
+        made = guard.move(Limiter, T, 0)
+    finally:
+        pendant.join(15)
+    assert not made and [k for k, _ in events] == ["fault", "resume", "skip"], (events, said)
+    assert "protective stop ended the move" in events[-1][1] and "backed off" in events[-1][1]
+    # the arm went back to where the move started; the target was sent once, then the way back
+    assert np.abs(robot.state().T_base_tcp[:3, 3] - start[:3, 3]).max() < 1e-3
+    targets = [t for t in sp.command("targets").split(";") if t][sent:]
+    assert len(targets) == 2, targets
+
+
+def test_the_speed_slider_scales_the_move_deadline_and_is_reported(ur_cell):
+    """At 30 % a move takes 1/0.3 times its planned time: with a deadline of twice the plan + 0.2 s
+    it would have been stopped and skipped; the driver counts the controller's time at the slider's
+    speed, so the move completes, and the session's guard says the slider is low (once)."""
+    import dataclasses
+
+    from hybrid_handeye.acquire.faults import FaultGuard
+
+    sp, robot = ur_cell
+    said, events = [], []
+    guard = FaultGuard(robot, None, simulated=True, wait_s=0.1, progress=said.append,
+                       event=lambda kind, *a: events.append(kind), sleep=time.sleep)
+
+    class Limiter:
+        move_to = staticmethod(lambda T: robot.move_to(T, 0.05, 0.5))
+
+    settings = robot.settings
+    sp.command("slider 0.3")
+    try:
+        assert _wait(lambda: abs(robot.speed_fraction() - 0.3) < 1e-9)
+        robot.settings = dataclasses.replace(settings, move_timeout_margin_s=0.2)  # plan 1.2 s: 2.6 s at 100 %
+        t0 = time.monotonic()
+        T = _nudge(robot, dx=0.05)
+        assert guard.move(Limiter, T, 0) and guard.move(Limiter, _nudge(robot, dx=-0.05), 0)
+        assert time.monotonic() - t0 > 2 * 2.6  # each took longer than its unscaled deadline
+    finally:
+        robot.settings = settings
+        sp.command("slider 1")
+    assert events == ["note"] and "speed slider is at 30%" in said[0]
+
+
+def test_a_5_4_controller_without_get_robot_model_still_names_the_arm(tmp_path):
+    """PolyScope 5.4 answers 'could not understand' to 'get robot model' and 'get serial number':
+    the driver does not ask, and reads the model from the RTDE stream (the joints and pose the
+    controller reports, through the e-Series tables)."""
+    import yaml
+    from hybrid_handeye.drivers.ur import URRobot
+
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump({"robot": {"driver": "ur", "host": "127.0.0.1", "sim": {"model": "UR5e"}}}))
+    with emulated_controller(rig=str(rig), perfect_robot=False, controller_version="5.4.3.0") as sp:
+        with URRobot({"driver": "ur", "host": sp.host}) as robot:
+            info = robot.info()
+        asked = sp.command("dashboard").split("|")
+    assert info.model == "UR5" and info.controller_version.startswith("5.4.3")
+    assert info.extra["model_from"].startswith("RTDE kinematics")
+    assert "get robot model" not in asked and "get serial number" not in asked and "PolyscopeVersion" in asked
+    assert not info.serial.startswith("could not")
+
+
+def test_a_command_the_emulator_does_not_carry_out_is_refused_not_ignored(cell):
+    """ur_rtde's speedL does not wait for the script, so it returns True; the emulator ends the
+    program with a runtime error naming the command (as a controller stops on an error), so the
+    next call fails instead of the arm silently doing nothing."""
+    sp, c, r = cell
+    assert _wait(c.isProgramRunning) or (c.reuploadScript() and _wait(c.isProgramRunning))
+    c.speedL([0.01, 0, 0, 0, 0, 0], 0.5, 0.1)
+    assert _wait(lambda: not c.isProgramRunning())
+    assert "runtime error" in sp.command("program") and "does not emulate" in sp.command("program")
+    assert not c.servoL([0.1] * 6, 0.1, 0.1, 0.008, 0.1, 300)
+    assert c.reuploadScript() and _wait(c.isProgramRunning)
+
+
+def test_a_data_stall_mid_move_is_waited_out_not_a_fault(ur_cell):
+    """The stream stops for 1.2 s mid-move while the link stays up (a loaded machine): with a
+    stale timeout of 0.3 s the driver waits for fresh data instead of faulting; the move completes,
+    nothing is skipped or paused for, and the stall is counted."""
+    import dataclasses
+
+    from hybrid_handeye.acquire.faults import FaultGuard
+
+    sp, robot = ur_cell
+    events = []
+    guard = FaultGuard(robot, None, simulated=True, wait_s=0.1, progress=lambda m: None,
+                       event=lambda kind, *a: events.append(kind), sleep=time.sleep)
+
+    class Limiter:
+        move_to = staticmethod(lambda T: robot.move_to(T, 0.05, 0.5))
+
+    settings, stalls = robot.settings, len(robot.stalls)
+    robot.settings = dataclasses.replace(settings, stale_timeout_s=0.3)
+    try:
+        T = _nudge(robot, dy=0.04)
+        pendant = _once_moving(robot, sp, "pause", "resume", gap_s=1.2)
+        try:
+            assert guard.move(Limiter, T, 0)
+        finally:
+            pendant.join(15)
+    finally:
+        robot.settings = settings
+    assert events == [] and len(robot.stalls) > stalls and max(robot.stalls[stalls:]) > 0.9
+    assert np.abs(robot.state().T_base_tcp[:3, 3] - T[:3, 3]).max() < 1e-3
+
+
+def test_a_move_waits_while_the_arm_boots_and_releases_its_brakes():
+    """Power on and brake release at a controller's pace (delay scale 1: POWER_ON, BOOTING and
+    BACKDRIVE take 5 s together): a move asked for meanwhile waits for RUNNING, uploads the control
+    script again and is made; it is neither a fault nor refused."""
+    from hybrid_handeye.drivers.ur import URRobot
+    from hybrid_handeye.drivers.ur_safety import PASSING_MODES
+
+    with emulated_controller(delay_scale=1.0) as sp:
+        with URRobot({"driver": "ur", "host": sp.host}) as robot:
+            sp.command("power off")
+            assert _wait(lambda: robot.state().fault == "power_off")
+            sp.command("power release")  # the pendant: brake release from power off powers on first
+            assert _wait(lambda: int(robot._rx.getRobotMode()) in PASSING_MODES)
+            assert robot.state().fault is None  # passing: not a fault
+            T = _nudge(robot, dz=0.01)
+            robot.move_to(T, 0.25, 1.2)
+            assert int(robot._rx.getRobotMode()) == faults.ROBOT_MODE_RUNNING
+            assert np.abs(robot.state().T_base_tcp[:3, 3] - T[:3, 3]).max() < 1e-3

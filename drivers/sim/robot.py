@@ -53,8 +53,9 @@ from hybrid_handeye.drivers.base import Robot, RobotInfo, RobotState
 from hybrid_handeye.drivers.errors import DriverError, RobotFault
 from hybrid_handeye.drivers.sim.clock import CLOCKS, SimClock
 from hybrid_handeye.drivers.sim.faults import FAULT_KINDS, FAULTS
+from hybrid_handeye.drivers.sim.motion import Motion, trapezoid
 from hybrid_handeye.drivers.sim.robot_settings import DEFAULT_START_JOINTS, SimRobotSettings
-from hybrid_handeye.kinematics import ArmKinematics
+from hybrid_handeye.kinematics import ArmKinematics, fk
 from hybrid_handeye.ur_arms import ARMS, controller_identity
 from scipy.spatial.transform import Rotation, Slerp
 
@@ -72,48 +73,6 @@ class CommandedTarget:
     controller_time_s: float
     accepted: bool
     reason: str = ""
-
-
-def trapezoid(distance: float, vmax: float, amax: float):
-    """Duration and normalised position s(t) in [0, 1] of a rest-to-rest trapezoidal profile."""
-    if distance <= 0:
-        return 0.0, lambda t: 1.0
-    if distance <= vmax * vmax / amax:  # triangular: never reaches vmax
-        ta = np.sqrt(distance / amax)
-        vpeak, tc = amax * ta, 0.0
-    else:
-        ta = vmax / amax
-        vpeak, tc = vmax, distance / vmax - vmax / amax
-    total = 2 * ta + tc
-
-    def s(t: float) -> float:
-        if t <= 0:
-            return 0.0
-        if t >= total:
-            return 1.0
-        if t < ta:
-            d = 0.5 * amax * t * t
-        elif t < ta + tc:
-            d = 0.5 * amax * ta * ta + vpeak * (t - ta)
-        else:
-            r = total - t
-            d = distance - 0.5 * amax * r * r
-        return min(1.0, max(0.0, d / distance))
-
-    return total, s
-
-
-@dataclass
-class _Motion:
-    t0: float
-    duration: float
-    profile: object  # s(t - t0)
-    s_samples: np.ndarray  # (n,)
-    q_samples: np.ndarray  # (n, 6)
-
-    def joints_at(self, t: float) -> np.ndarray:
-        s = self.profile(t - self.t0)
-        return np.array([np.interp(s, self.s_samples, self.q_samples[:, j]) for j in range(6)])
 
 
 class SimRobot(Robot):
@@ -143,13 +102,14 @@ class SimRobot(Robot):
         self.rot_speed = sim.rot_speed
         self.rot_acceleration = sim.rot_acceleration
         self.max_joint_speed = sim.max_joint_speed
+        self._slider = 1.0  # the pendant's speed slider (an emulated controller sets it)
         q0 = np.array(DEFAULT_START_JOINTS if sim.start_joints is None else sim.start_joints, dtype=float)
         if not self.kin.within_limits(q0):
             raise DriverError(f"rig file: robot.sim.start_joints must be six joint angles (rad) inside the joint "
                               f"limits, got {q0.tolist()!r}.")
         self._lock = threading.RLock()
         self._q = q0.copy()
-        self._motion: _Motion | None = None
+        self._motion: Motion | None = None
         self._fault: str | None = None
         self._pending: list[tuple[float, str]] = []  # (sim time, fault kind or "disconnect")
         self._connected = False
@@ -195,15 +155,15 @@ class SimRobot(Robot):
             due = sorted(p for p in self._pending if p[0] <= now)
             self._pending = [p for p in self._pending if p[0] > now]
             for t, kind in due:
-                if self._motion is not None and t < self._motion.t0 + self._motion.duration:
+                if self._motion is not None and t < self._motion.end:
                     self._q = self._motion.joints_at(max(t, self._motion.t0))
                     self._motion = None
                 if kind == "disconnect":
                     self._link_lost = True
                 else:
                     self._fault = kind
-        if self._motion is not None and now >= self._motion.t0 + self._motion.duration:
-            self._q = self._motion.q_samples[-1].copy()
+        if self._motion is not None and now >= self._motion.end:
+            self._q = self._motion.joints_at(self._motion.end)
             self._motion = None
         return now
 
@@ -223,6 +183,12 @@ class SimRobot(Robot):
     def true_T_base_tcp_at(self, t: float | None = None) -> np.ndarray:
         """The true arm's TCP pose at ``t`` (what the cameras see)."""
         return self.true_kin.fk(self.joints_at(t))
+
+    def current_fault(self) -> str | None:
+        """The fault now (cheap: no pose, no reading drawn), whatever the connection state."""
+        with self._lock:
+            self._update()
+            return self._fault
 
     def is_moving(self) -> bool:
         with self._lock:
@@ -260,19 +226,29 @@ class SimRobot(Robot):
         w = Rotation.from_matrix(Tb[:3, :3] @ Ta[:3, :3].T).as_rotvec() / (2 * dt)
         return np.concatenate([(Tb[:3, 3] - Ta[:3, 3]) / (2 * dt), w])
 
-    def rtde_values(self) -> dict:
+    def rtde_values(self, dt: float = 1e-3) -> dict:
         """The physical state as RTDE output variables (UR's names and units), e.g. the
         ``state_source`` of :class:`drivers.sim.controller.RTDEServer`; a fault sets ``safety_mode``
-        and ``safety_status_bits`` as the controller does."""
-        st = self.snapshot()
-        pose = tf.pose6_from_T(st.T_base_tcp).tolist()
-        qd = self.joint_velocities().tolist()
-        twist = self.tcp_velocity().tolist()
-        values = {"timestamp": st.controller_time_s, "actual_q": st.joints.tolist(), "actual_qd": qd,
-                  "actual_TCP_pose": pose, "actual_TCP_speed": twist, "target_q": st.joints.tolist(),
-                  "target_qd": qd, "target_TCP_pose": pose, "target_TCP_speed": twist}
-        if st.fault is not None:
-            values.update(FAULTS.get(st.fault, {}))
+        and ``safety_status_bits`` as the controller does. One instant for every value, and the
+        poses at it and ``dt`` either side in one batched forward kinematics (the emulator streams
+        this at up to 500 Hz)."""
+        with self._lock:
+            now = self._update()
+            m, fault = self._motion, self._fault
+            qs = np.stack([m.joints_at(t) for t in (now, now - dt, now + dt)]) if m is not None else self._q[None]
+            Ts = fk(qs, self.kin.params) @ self.kin.T_flange_tcp
+            T = self.arm_error.read(Ts[0], self._reading_rng)
+        q, qd, twist = qs[0], np.zeros(6), np.zeros(6)
+        if m is not None:
+            qd = (qs[2] - qs[1]) / (2 * dt)
+            twist = np.concatenate([(Ts[2, :3, 3] - Ts[1, :3, 3]) / (2 * dt),
+                                    tf.log_so3(Ts[2, :3, :3] @ Ts[1, :3, :3].T) / (2 * dt)])
+        pose = tf.pose6_from_T(T).tolist()
+        values = {"timestamp": now, "actual_q": q.tolist(), "actual_qd": qd.tolist(), "actual_TCP_pose": pose,
+                  "actual_TCP_speed": twist.tolist(), "target_q": q.tolist(), "target_qd": qd.tolist(),
+                  "target_TCP_pose": pose, "target_TCP_speed": twist.tolist()}
+        if fault is not None:
+            values.update(FAULTS.get(fault, {}))
         return values
 
     def state(self) -> RobotState:
@@ -291,13 +267,16 @@ class SimRobot(Robot):
 
     # ------------------------------------------------------------------ motion
     def move_to(self, T_base_tcp: np.ndarray, speed: float, acceleration: float,
-                asynchronous: bool = False) -> None:
+                asynchronous: bool = False, rotation_limits: tuple[float, float] | None = None) -> None:
+        """``rotation_limits`` (rad/s, rad/s^2): the turn's speed and acceleration, as a UR controller
+        reads moveL's ``v`` and ``a`` for the tool's rotation; default the arm's own
+        ``rot_speed``/``rot_acceleration``."""
         T = np.array(T_base_tcp, dtype=float)
         with self._lock:
             now = self._update()
             try:
                 self._check_link()
-                motion = self._plan(T, speed, acceleration)
+                motion = self._plan(T, speed, acceleration, rotation_limits or (self.rot_speed, self.rot_acceleration))
             except DriverError as exc:
                 self.commanded_targets.append(CommandedTarget(T, float(speed), float(acceleration), now,
                                                               False, str(exc)))
@@ -328,14 +307,14 @@ class SimRobot(Robot):
                         raise DriverError("the move was interrupted by stop(); the robot halted short of "
                                           "the target.")
                     return
-                until = self._motion.t0 + self._motion.duration
+                until = self._motion.end
                 if self._pending:
                     until = min(until, min(p[0] for p in self._pending))
             if timeout_s is not None and time.monotonic() - wall0 > timeout_s:
                 raise DriverError(f"the simulated robot was still moving after {timeout_s} s.")
             self.clock.wait_until(until)
 
-    def _plan(self, T: np.ndarray, speed: float, acceleration: float) -> _Motion:
+    def _plan(self, T: np.ndarray, speed: float, acceleration: float, rotation: tuple[float, float]) -> Motion:
         if self._fault is not None:
             raise RobotFault(f"the robot is in a {self._fault.replace('_', ' ')}; clear it before moving.")
         if self._freedrive:
@@ -376,14 +355,15 @@ class SimRobot(Robot):
                                   f"{np.round(Ti[:3, 3], 3).tolist()} m (a joint would flip); "
                                   "choose another target.")
             qs[i] = qi
+        rot_speed, rot_acc = (float(v) for v in rotation)
         dur_t, prof_t = trapezoid(L, float(speed), float(acceleration))
-        dur_r, prof_r = trapezoid(theta, self.rot_speed, self.rot_acceleration)
+        dur_r, prof_r = trapezoid(theta, rot_speed, rot_acc)
         if dur_t >= dur_r:
-            duration, profile = dur_t, prof_t
+            duration, profile, scale = dur_t, prof_t, L
             peak_ds_dt = min(float(speed), np.sqrt(float(acceleration) * L)) / L if L > 0 else 0.0
         else:
-            duration, profile = dur_r, prof_r
-            peak_ds_dt = min(self.rot_speed, np.sqrt(self.rot_acceleration * theta)) / theta
+            duration, profile, scale = dur_r, prof_r, theta
+            peak_ds_dt = min(rot_speed, np.sqrt(rot_acc * theta)) / theta
         dq_ds = np.abs(np.diff(qs, axis=0)) / np.diff(s)[:, None]
         peak_qd = float(dq_ds.max()) * peak_ds_dt if n > 1 else 0.0
         if peak_qd > self.max_joint_speed:
@@ -393,20 +373,36 @@ class SimRobot(Robot):
                               f"(limit {self.max_joint_speed:.2f}) near {where} m, close to a singularity; "
                               "move slower or choose another target.")
         # the move starts once planned (planning takes wall time, i.e. simulated time too)
-        return _Motion(t0=self.clock.now(), duration=duration, profile=profile, s_samples=s, q_samples=qs)
+        return Motion(t0=self.clock.now(), duration=duration, profile=profile, s_samples=s, q_samples=qs,
+                       scale=max(scale, 1e-9), rate=self._slider)
 
     def _halt(self) -> None:
         if self._motion is not None:
             self._q = self._motion.joints_at(self.clock.now())
             self._motion = None
 
-    def stop(self) -> None:
-        """Halt at once (the simulation stops dead; a real arm decelerates)."""
+    def stop(self, deceleration: float | None = None) -> None:
+        """Halt at once, or with ``deceleration`` (m/s^2, rad/s^2 for a turn) slow down along the
+        path to a stop as a real arm does on ``stopL(a)``."""
         with self._lock:
-            self._update()
-            if self._motion is not None:
+            now = self._update()
+            if self._motion is None:
+                return
+            slowing = None if deceleration is None else self._motion.stopping(now, float(deceleration))
+            if slowing is None:
                 self._halt()
-                self._stop_requested = True
+            else:
+                self._motion = slowing
+            self._stop_requested = True
+
+    def set_speed_fraction(self, fraction: float) -> None:
+        """The pendant's speed slider (0.01-1): moves, also the one under way, run at that share of
+        their speed."""
+        with self._lock:
+            now = self._update()
+            self._slider = min(1.0, max(0.01, float(fraction)))
+            if self._motion is not None:
+                self._motion.rescale(now, self._slider)
 
     # ------------------------------------------------------------------ freedrive and operator
     def set_freedrive(self, enabled: bool) -> None:
