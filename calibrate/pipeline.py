@@ -94,9 +94,12 @@ def bundle_record(res, dataset):
     """The report's typed view (calibrate.solve_record) of a calibrate.bundle.BundleResult."""
     from hybrid_handeye.calibrate.solve_record import Convergence, SolveRecord, ViewStat
 
+    proj = res.view_reprojected
     views = tuple(ViewStat(camera=v.camera, sample=int(v.sample), group=int(v.group), corners=int(v.count),
-                           rms_px=float(rms) if np.isfinite(rms) else None, outlier=bool(flag))
-                  for v, rms, flag in zip(dataset.views, res.view_rms, res.view_flagged))
+                           rms_px=float(rms) if np.isfinite(rms) else None, outlier=bool(flag),
+                           corner_index=proj[i][0] if i in proj else None,
+                           reprojected_px=proj[i][1] if i in proj else None)
+                  for i, (v, rms, flag) in enumerate(zip(dataset.views, res.view_rms, res.view_flagged)))
     c = res.convergence or {}
 
     def num(key, kind=float):

@@ -118,26 +118,25 @@ def _intrinsics(result: CalibrationResult, dataset, name: str) -> tuple[np.ndarr
     return np.asarray(base.K, float), np.asarray(base.dist, float).ravel(), tuple(base.size)
 
 
-def _estimate_board_poses(result, dataset, cams, intr, obj) -> tuple[dict[int, np.ndarray], np.ndarray | None]:
-    """T_base_board per group (static board) or T_tcp_board (board on the tool) from PnP views."""
-    import cv2
+def _estimate_board_poses(dataset, cams, intr) -> tuple[dict[int, np.ndarray], np.ndarray | None]:
+    """T_base_board per group (static board) or T_tcp_board (board on the tool) from each view's
+    board pose by the project's pose estimator (:func:`calibrate.detect.estimate_pose`), averaged:
+    only for a result whose solver gave no board poses (one read back from calibration.yaml)."""
+    from hybrid_handeye.calibrate.detect import estimate_pose
+    from hybrid_handeye.recordings.model import Detection
 
     per_group: dict[int, list[np.ndarray]] = {}
     on_tool: list[np.ndarray] = []
     wrist_present = any(c.mount == "wrist" for c in cams.values())
     for v in dataset.views:
-        if v.camera not in cams or len(v.corner_ids) < 4:
+        if v.camera not in cams:
             continue
         K, dist, _ = intr[v.camera]
-        ok, rvec, tvec = cv2.solvePnP(obj[v.corner_ids].astype(np.float64), v.corners_px.astype(np.float64), K, dist)
-        if not ok:
+        est = estimate_pose(Detection(corner_ids=v.corner_ids, corners_px=v.corners_px), dataset.board, K, dist)
+        if est is None:
             continue
-        T_cam_board = tf.make_T(cv2.Rodrigues(rvec)[0], tvec.ravel())
         cam = cams[v.camera]
-        if cam.mount == "wrist":
-            T_base_board = v.T_base_tcp @ cam.T @ T_cam_board
-        else:
-            T_base_board = cam.T @ T_cam_board
+        T_base_board = (v.T_base_tcp @ cam.T if cam.mount == "wrist" else cam.T) @ est[0]
         if wrist_present:
             per_group.setdefault(int(v.group), []).append(T_base_board)
         else:
@@ -152,24 +151,38 @@ def _estimate_board_poses(result, dataset, cams, intr, obj) -> tuple[dict[int, n
     return {g: mean(Ts) for g, Ts in per_group.items()}, None
 
 
-def report_data_from_dataset(result: CalibrationResult, dataset, truth=None) -> ReportData:
-    """Reproject every view of ``dataset`` through ``result`` (see the module docstring)."""
-    import cv2
-    from hybrid_handeye.calibrate.board import object_points
+def _loader(dataset, v):
+    return (lambda view=v: dataset.load_image(view)) if getattr(dataset, "image_loader", None) else None
 
-    record = result.record or SolveRecord(solver="")
+
+def _solver_views(record: SolveRecord, dataset) -> list[ViewResidual] | None:
+    """The views as the solver reprojected them (the bundle's own poses, camera model and
+    residuals), or None when the record holds no reprojection of this dataset's views."""
+    if len(record.views) != len(dataset.views) or not any(s.reprojected_px is not None for s in record.views):
+        return None
+    out = []
+    for v, s in zip(dataset.views, record.views):
+        if s.reprojected_px is None:
+            continue
+        sel = np.asarray(s.corner_index, dtype=int)
+        out.append(ViewResidual(
+            camera=v.camera, sample=int(v.sample), group=int(v.group), ids=np.asarray(v.corner_ids, dtype=int)[sel],
+            detected_px=np.asarray(v.corners_px, dtype=float).reshape(-1, 2)[sel],
+            reprojected_px=np.asarray(s.reprojected_px, dtype=float), outlier=s.outlier,
+            load_image=_loader(dataset, v), detector=str(getattr(v, "detector", "") or "")))
+    return out
+
+
+def _reprojected_views(dataset, cams, intr, board_poses, T_tcp_board, outliers) -> tuple[list[ViewResidual], int]:
+    """Every view reprojected through a pose-level result (its cameras and board poses) with the
+    solve's camera model; ``(views, how many had no board pose)``."""
+    from hybrid_handeye.calibrate.board import object_points
+    from hybrid_handeye.calibrate.bundle.camera import project_points
+
     ids_all, P = object_points(dataset.board)
     obj = np.zeros((int(ids_all.max()) + 1, 3))
     obj[ids_all] = P
-    cams = {n: c for n, c in result.cameras.items() if n in dataset.cameras}
-    intr = {n: _intrinsics(result, dataset, n) for n in cams}
-    board_poses, T_tcp_board = dict(record.board_poses), record.T_tcp_board
-    warnings: list[str] = []
-    if not board_poses and T_tcp_board is None:
-        board_poses, T_tcp_board = _estimate_board_poses(result, dataset, cams, intr, obj)
-    outliers = record.outlier_views()
-    views: list[ViewResidual] = []
-    skipped = 0
+    views, skipped = [], 0
     for v in dataset.views:
         cam = cams.get(v.camera)
         if cam is None:
@@ -182,21 +195,31 @@ def report_data_from_dataset(result: CalibrationResult, dataset, truth=None) -> 
             skipped += 1
             continue
         T_base_cam = v.T_base_tcp @ cam.T if cam.mount == "wrist" else cam.T
-        T_cam_board = tf.inv_T(T_base_cam) @ T_base_board
         K, dist, _ = intr[v.camera]
         ids = np.asarray(v.corner_ids, dtype=int)
-        pts = obj[ids]
-        rvec = cv2.Rodrigues(T_cam_board[:3, :3])[0]
-        proj, _ = cv2.projectPoints(pts.astype(np.float64), rvec, T_cam_board[:3, 3].astype(np.float64), K, dist)
         views.append(ViewResidual(
             camera=v.camera, sample=int(v.sample), group=int(v.group), ids=ids,
-            detected_px=np.asarray(v.corners_px, dtype=float).reshape(-1, 2), reprojected_px=proj.reshape(-1, 2),
-            outlier=(v.camera, int(v.sample)) in outliers,
-            load_image=(lambda view=v: dataset.load_image(view)) if getattr(dataset, "image_loader", None) else None,
-            detector=str(getattr(v, "detector", "") or ""),
-        ))
-    if skipped:
-        warnings.append(f"{skipped} views are in groups without a board pose and are not reprojected.")
+            detected_px=np.asarray(v.corners_px, dtype=float).reshape(-1, 2),
+            reprojected_px=project_points(tf.inv_T(T_base_cam) @ T_base_board, obj[ids], K, dist),
+            outlier=(v.camera, int(v.sample)) in outliers, load_image=_loader(dataset, v),
+            detector=str(getattr(v, "detector", "") or "")))
+    return views, skipped
+
+
+def report_data_from_dataset(result: CalibrationResult, dataset, truth=None) -> ReportData:
+    """Every view of ``dataset`` as the result has it (see the module docstring)."""
+    record = result.record or SolveRecord(solver="")
+    cams = {n: c for n, c in result.cameras.items() if n in dataset.cameras}
+    intr = {n: _intrinsics(result, dataset, n) for n in cams}
+    board_poses, T_tcp_board = dict(record.board_poses), record.T_tcp_board
+    warnings: list[str] = []
+    views = _solver_views(record, dataset)
+    if views is None:
+        if not board_poses and T_tcp_board is None:
+            board_poses, T_tcp_board = _estimate_board_poses(dataset, cams, intr)
+        views, skipped = _reprojected_views(dataset, cams, intr, board_poses, T_tcp_board, record.outlier_views())
+        if skipped:
+            warnings.append(f"{skipped} views are in groups without a board pose and are not reprojected.")
     spec = dataset.board
     return ReportData(
         result=result, source=str(getattr(dataset, "source", "")), views=views, samples=dict(dataset.samples),
@@ -205,8 +228,7 @@ def report_data_from_dataset(result: CalibrationResult, dataset, truth=None) -> 
         image_sizes={n: intr[n][2] for n in intr}, convergence=record.convergence,
         intrinsics={n: (*intr[n], bool(cams[n].intrinsics), (cams[n].intrinsics or {}).get("sigma")) for n in intr},
         truth=normalize_truth(truth) if truth is not None else _rig_truth(dataset),
-        not_seen=dict(getattr(dataset, "not_seen", {}) or {}),
-        warnings=list(getattr(dataset, "warnings", []) or []) + warnings, board_text=_board_text(spec),
+        not_seen=dict(getattr(dataset, "not_seen", {}) or {}), warnings=warnings, board_text=_board_text(spec),
         primary_detector=str(getattr(dataset, "primary_detector", "") or ""),
         noise=dict(result.extra.get("noise") or {}),
         kinematics=dict(result.extra.get("robot_kinematics") or {}),

@@ -26,6 +26,10 @@ class ViewStat:
     corners: int
     rms_px: float | None
     outlier: bool = False
+    # the solve's own reprojection of the view (image level): the index within the view of each
+    # corner it used and where the solution puts it (px); None: not reprojected by the solver
+    corner_index: np.ndarray | None = field(default=None, compare=False)
+    reprojected_px: np.ndarray | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)

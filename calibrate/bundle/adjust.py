@@ -287,12 +287,15 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
     n_rej = sum(int((~m).sum()) for m in res.corner_keep.values())
     if n_rej:
         res.warnings.append(f"{n_rej} outlier corner(s) in {len(res.corner_keep)} view(s) were left out.")
+    res.view_reprojected = prob.view_reprojections()  # the views the solve used, through its own state
     for i, v in enumerate(views):  # every usable view, also the excluded ones, at the solution
         key = "tool" if opts.board_mount == "tool" else v.group
-        if usable[i] and v.camera in state.cams and key in state.boards:
+        if i in res.view_reprojected:
+            sel, px = res.view_reprojected[i]
+            res.view_rms[i] = float(np.sqrt(np.mean(np.sum((px - v.corners_px[sel]) ** 2, axis=1))))
+        elif usable[i] and v.camera in state.cams and key in state.boards:  # excluded: through the arm's pose
             e2 = np.sum((res.reproject(v, P_all) - v.corners_px) ** 2, axis=1)
-            if i in keep and not flagged[i]:
-                e2 = e2[keep[i]]
+            res.view_reprojected[i] = (np.arange(len(e2)), res.reproject(v, P_all))
             res.view_rms[i] = float(np.sqrt(np.mean(e2)))
     for n in state.cams:  # RMS over every corner the solution used
         num = den = 0.0
@@ -302,5 +305,7 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
                 num += res.view_rms[i] ** 2 * m
                 den += m
         camera_rms[n] = float(np.sqrt(num / den)) if den else float("nan")
+    r = prob._final[2]  # the final RMS of the problem that gave the answer (drop_unsupported may re-solve)
+    res.convergence["final_rms_px"] = float(np.sqrt(np.mean(np.sum(r * r, axis=1))))
     return res
 

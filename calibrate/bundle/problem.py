@@ -404,6 +404,17 @@ class Problem(KinematicTerms):
         out[self.view_idx] = np.sqrt(s / np.maximum(c, 1))
         return out
 
+    def view_reprojections(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """Per dataset view in the problem, at the solution: ``(corner index within the view,
+        reprojected pixels)`` of every corner the solve used, through its own state (the arm's
+        estimated poses and kinematic corrections, the refined intrinsics)."""
+        pred = self.uv + self._final[2]
+        out = {}
+        for local, i in enumerate(self.view_idx):
+            rows = np.nonzero(self.vi == local)[0]
+            out[int(i)] = (self.corner_idx[rows].copy(), pred[rows].copy())
+        return out
+
     def covariance(self):
         """Covariances at the solution, ``s^2 (J^T J)^-1`` over the inlier corners (the robust
         loss's down-weighting would shrink both s^2 and J^T J), blocks by the Schur complement."""

@@ -48,6 +48,10 @@ class BundleResult:
     # (translation, rotation) the test's {ratio, limit, dof, factor} (factor 1: not inflated)
     model_covariance: dict = field(default_factory=dict)
     sigma_inflation: dict = field(default_factory=dict)
+    # per usable dataset view: (index of each corner within the view, its reprojected pixels) at the
+    # solution; the views the solve used through its own state (estimated arm poses, kinematic
+    # corrections), the excluded ones through the arm's reported pose. The report draws these.
+    view_reprojected: dict = field(default_factory=dict)
 
     def T_cam_board(self, view) -> np.ndarray:
         """The estimated board pose in the view's camera."""

@@ -1,0 +1,88 @@
+"""The report's residuals are the solve's own: every per-view and per-camera figure comes from
+the bundle's poses, camera model and residuals (nothing in the report re-estimates a pose), on
+the README walkthrough's rig (a short acquisition) and on the shipped simulated recording."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from hybrid_handeye.acquire.session import Session
+from hybrid_handeye.calibrate import pipeline, report_data
+from hybrid_handeye.calibrate.dataset import load_dataset
+from hybrid_handeye.calibrate.solve_options import SolveOptions
+from hybrid_handeye.recordings.rig import parse_rig
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "recordings" / "samples" / "sim_2x10.mcap"
+
+
+@pytest.fixture(scope="module")
+def walkthrough(tmp_path_factory):
+    """examples/sim_rig.yaml, cut to 3 groups of 4 moves on the virtual clock, recorded and solved."""
+    raw = yaml.safe_load((ROOT / "examples" / "sim_rig.yaml").read_text())
+    raw["plan"].update(groups=3, moves_per_group=4)
+    raw["robot"]["sim"]["clock"] = "virtual"
+    out = tmp_path_factory.mktemp("walk")
+    Session(parse_rig(raw), out / "sim.mcap", progress=lambda line: None).run()
+    return out / "sim.mcap", out
+
+
+def _solved(path, out):
+    opts = SolveOptions()
+    result = pipeline.calibrate_path(path, out / "cal", options=opts)
+    return result, load_dataset(path, opts.load)
+
+
+def _check_same_as_bundle(result, dataset):
+    data = report_data.report_data_from_dataset(result, dataset)
+    rows = {r["camera"]: r for r in report_data.camera_rows(data)}
+    for name, cam in result.cameras.items():
+        # the report's per-camera RMS is the bundle's, which calibration.yaml carries
+        assert rows[name]["rms_px"] == pytest.approx(cam.extra["reprojection_rms_px"], rel=1e-9)
+    # ... and over all cameras it is the solver's final RMS (the convergence line)
+    used = [v for v in data.views if not v.outlier]
+    e = np.concatenate([v.errors_px for v in used])
+    assert np.sqrt(np.mean(e ** 2)) == pytest.approx(result.record.convergence.final_rms_px, rel=1e-6)
+    # every view's RMS is the one the solver reports for it
+    stats = {(s.camera, s.sample): s.rms_px for s in result.record.views}
+    for v in data.views:
+        assert v.rms_px == pytest.approx(stats[(v.camera, v.sample)], rel=1e-6)
+    return data
+
+
+def test_walkthrough_report_rms_is_the_bundles(walkthrough):
+    path, out = walkthrough
+    result, dataset = _solved(path, out)
+    data = _check_same_as_bundle(result, dataset)
+    # perfect renders: the solve's residuals are the corner noise, a small fraction of a pixel
+    assert max(v.rms_px for v in data.views) < 0.3
+    assert not [w for w in result.warnings if "focus" in w]
+    assert "focus" not in (out / "cal" / "report.md").read_text()
+
+
+def test_shipped_recording_report_rms_is_the_bundles(tmp_path):
+    result, dataset = _solved(SAMPLE, tmp_path)
+    _check_same_as_bundle(result, dataset)
+    assert not [w for w in result.warnings if "focus" in w]
+
+
+def test_a_pose_level_report_uses_the_projects_pose_estimator(tmp_path, monkeypatch):
+    """A result without the solver's reprojection (read back from calibration.yaml) gets its board
+    poses from detect.estimate_pose, the project's one pose estimator."""
+    from hybrid_handeye.calibrate import detect
+    from hybrid_handeye.calibrate.result import read_calibration_yaml
+
+    result, dataset = _solved(SAMPLE, tmp_path)
+    back = read_calibration_yaml(tmp_path / "cal")
+    calls = []
+    real = detect.estimate_pose
+    monkeypatch.setattr(detect, "estimate_pose", lambda *a, **k: calls.append(1) or real(*a, **k))
+    data = report_data.report_data_from_dataset(back, dataset)
+    assert len(calls) == len(dataset.views)
+    # the board poses it averaged put the views within a fraction of a pixel of the bundle's
+    rows = {r["camera"]: r for r in report_data.camera_rows(data)}
+    for name, cam in result.cameras.items():
+        assert rows[name]["rms_px"] < 3 * cam.extra["reprojection_rms_px"] + 0.1
