@@ -119,7 +119,7 @@ def true_errors(result, truth: dict) -> list[CameraError]:
     for name, cam in result.cameras.items():
         if name not in truth:
             continue
-        rot, t = tf.pose_error(np.asarray(cam.T, dtype=float), np.asarray(truth[name], dtype=float))
+        rot, t = tf.pose_error(cam.T_mount, np.asarray(truth[name], dtype=float))
         out.append(CameraError(name, cam.mount, float(np.degrees(rot)), t * 1e3,
                                cam.sigma_rotation_deg, cam.sigma_translation_mm))
     return out

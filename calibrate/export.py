@@ -16,6 +16,11 @@
 - ``calibration.json``: every camera's matrix, translation, quaternion, rotation vector, rpy,
   1-sigma and covariance.
 
+Every export is the transform that goes with the controller's reported TCP poses
+(:func:`calibrate.result.deploy_with_reported_poses`); where the solve estimated the arm's
+kinematic corrections, the physical transform is written beside it (JSON ``physical``, a
+commented line in the others), named as such: it holds only with those corrections applied.
+
 Frame names are the contract's (``tcp``, ``base``, camera names) unless ``frames`` maps them,
 e.g. ``{"tcp": "tool0", "base": "base", "wrist": "wrist_camera_optical_frame"}``. The
 camera frames are OpenCV optical frames (x right, y down, z forward), which is ROS's
@@ -38,6 +43,10 @@ from hybrid_handeye.calibrate.errors import CalibrationInputError
 from hybrid_handeye.calibrate.result import CalibrationResult, CameraResult
 from hybrid_handeye.recordings.model import plain
 
+# beside the transform to deploy (the one that goes with the controller's reported TCP poses), the
+# physical one where the solve corrected the arm's kinematics: named so nobody deploys it by mistake
+PHYSICAL_TEXT = ("physical transform: only with the arm's kinematic corrections (calibration.yaml "
+                 "robot_kinematics.correction) applied to the robot description")
 URDF_RPY_SEQ = "xyz"  # extrinsic x, then y, then z: URDF's fixed-axis roll-pitch-yaw
 
 
@@ -81,9 +90,10 @@ def matrix_from_rpy(rpy) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- ROS 2 static TF -----------------------
-def static_tf_arguments(cam: CameraResult, frames: Mapping[str, str] | None = None) -> list[str]:
-    """``static_transform_publisher`` arguments (ROS 2 Humble+ named form) for one camera."""
-    T = np.asarray(cam.T, dtype=float)
+def static_tf_arguments(cam: CameraResult, frames: Mapping[str, str] | None = None, T=None) -> list[str]:
+    """``static_transform_publisher`` arguments (ROS 2 Humble+ named form) for one camera (``T``:
+    another transform of it, e.g. its physical one; None: ``cam.T``)."""
+    T = np.asarray(cam.T if T is None else T, dtype=float)
     q = tf.quat_from_matrix(T[:3, :3])
     args = []
     for key, v in zip(("--x", "--y", "--z"), T[:3, 3]):
@@ -114,6 +124,10 @@ def static_tf_script(result: CalibrationResult, frames: Mapping[str, str] | None
     for cam, cmd in zip(_cameras(result), static_tf_commands(result, frames)):
         lines.append(f"# T_{cam.parent}_{cam.name} ({cam.mount} camera, {_sigma_text(cam)})")
         lines.append(cmd + " &")
+        if cam.T_physical is not None:
+            phys = " ".join(static_tf_arguments(cam, frames, cam.T_physical))
+            lines += [f"# {PHYSICAL_TEXT}, instead of the line above:",
+                      f"#   ros2 run tf2_ros static_transform_publisher {phys} &"]
     lines += ["wait", ""]
     return "\n".join(lines)
 
@@ -126,8 +140,11 @@ def launch_file(result: CalibrationResult, frames: Mapping[str, str] | None = No
         pairs = "".join(f"                {_py(a[i])}, {_py(a[i + 1])},\n" for i in range(0, len(a), 2))
         node_name = f"handeye_{frame_name(cam.name, frames)}_tf".replace("-", "_").replace("/", "_")
         # one option per line: the file passes a linter (ruff, flake8) in a project that keeps it
+        physical = "" if cam.T_physical is None else (
+            f"        # {PHYSICAL_TEXT}: arguments\n        #   "
+            + " ".join(static_tf_arguments(cam, frames, cam.T_physical)) + "\n")
         nodes.append(
-            f"        # T_{cam.parent}_{cam.name} ({_sigma_text(cam)})\n"
+            physical + f"        # T_{cam.parent}_{cam.name} ({_sigma_text(cam)})\n"
             "        Node(\n"
             '            package="tf2_ros",\n'
             '            executable="static_transform_publisher",\n'
@@ -161,7 +178,11 @@ def urdf_origin(T: np.ndarray) -> tuple[str, str]:
 
 def _joint_xml(cam: CameraResult, parent: str, child: str, indent: str) -> str:
     xyz, rpy = urdf_origin(cam.T)
-    return (
+    physical = ""
+    if cam.T_physical is not None:
+        pxyz, prpy = urdf_origin(cam.T_physical)
+        physical = f"{indent}<!-- {PHYSICAL_TEXT}: <origin xyz=\"{pxyz}\" rpy=\"{prpy}\"/> -->\n"
+    return physical + (
         f"{indent}<!-- T_{cam.parent}_{cam.name}: {cam.mount} camera, OpenCV optical frame; {_sigma_text(cam)} -->\n"
         f"{indent}<link name={quoteattr(child)}/>\n"
         f"{indent}<joint name={quoteattr(f'{parent}_to_{child}')} type=\"fixed\">\n"
@@ -219,6 +240,11 @@ def to_json_dict(result: CalibrationResult, frames: Mapping[str, str] | None = N
             "sigma": None if cam.sigma_rotation_deg is None or cam.sigma_translation_mm is None else
             {"rotation_deg": float(cam.sigma_rotation_deg), "translation_mm": float(cam.sigma_translation_mm)},
         }
+        if cam.T_physical is not None:
+            P = cam.T_physical
+            entry["physical"] = {"note": PHYSICAL_TEXT, "matrix": P.tolist(), "translation_m": P[:3, 3].tolist(),
+                                 "quaternion_xyzw": tf.quat_from_matrix(P[:3, :3]).tolist(),
+                                 "rpy_rad": rpy_from_matrix(P[:3, :3]).tolist()}
         if cam.covariance is not None:
             entry["covariance_dt_dphi"] = np.asarray(cam.covariance, dtype=float).tolist()
         if cam.intrinsics is not None:

@@ -73,6 +73,7 @@ def solve_image_level(dataset, initial_guess=None, options=None, progress=None):
     """The bundle adjustment of every camera (``options``: a calibrate.bundle.BundleOptions, None:
     its defaults); ``initial_guess`` ``(X0, Y0)`` seeds the first wrist and fixed camera."""
     from hybrid_handeye.calibrate.bundle import BundleOptions, bundle_adjust
+    from hybrid_handeye.calibrate.result import deploy_with_reported_poses
 
     opts = options or BundleOptions()
     initial = {}
@@ -87,6 +88,7 @@ def solve_image_level(dataset, initial_guess=None, options=None, progress=None):
     out = res.to_calibration_result(dataset, method="auto")
     out.extra = {"solver": IMAGE_SOLVER, **out.extra}
     out.record = bundle_record(res, dataset)
+    deploy_with_reported_poses(out)  # matrix: the transforms that go with the controller's reported poses
     return out
 
 

@@ -303,7 +303,7 @@ def camera_rows(data: ReportData) -> list[dict]:
             "not_seen": data.not_seen.get(name),
         }
         if name in data.truth:
-            row["err_rot_deg"], err_t = tf.pose_error(T, data.truth[name])
+            row["err_rot_deg"], err_t = tf.pose_error(cam.T_mount, data.truth[name])  # the truth is the mount
             row["err_rot_deg"] = float(np.degrees(row["err_rot_deg"]))
             row["err_t_mm"] = err_t * 1e3
         rows.append(row)

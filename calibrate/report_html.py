@@ -212,9 +212,11 @@ def _kinematics_section(data: ReportData) -> Section | None:
                     + (f" (estimated from the data, 1-sigma {scale['sigma']:.2f})" if scale.get("estimated") else "")
                     + (f"; {scale['why']}" if scale.get("why") else "") + ".")
     if applied:
-        text.append("The cameras' matrices are the physical transforms, for use with the corrected kinematics; "
-                    "robot_kinematics.uncorrected in calibration.yaml holds the ones that go with the poses the "
-                    "controller reports.")
+        text.append("The cameras' matrices (and every export) are the transforms that go with the TCP poses the "
+                    "controller reports: deploy those. The physical transforms, valid only with the corrections "
+                    "below applied to the robot description, are beside them (calibration.yaml "
+                    "cameras.<name>.physical, calibration.json's physical, a commented line in the ROS and URDF "
+                    "files).")
     items = tuple(f"{n}: the arm's kinematic share of the 1-sigma {s['translation_mm']:.3f} mm, "
                   f"{s['rotation_deg']:.4f} deg" for n, s in (k.get("sigma_share") or {}).items())
     factor = float(scale.get("factor", 1.0))

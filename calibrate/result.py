@@ -43,6 +43,20 @@ class CameraResult:
     def parent(self) -> str:
         return "tcp" if self.mount == "wrist" else "base"
 
+    @property
+    def T_physical(self) -> np.ndarray | None:
+        """The kinematics-corrected ("physical") transform, where the solve estimated the arm's
+        kinematic corrections (``extra["physical"]``); None otherwise (``T`` is then both)."""
+        phys = self.extra.get("physical")
+        return None if not phys else np.asarray(phys["matrix"], dtype=float)
+
+    @property
+    def T_mount(self) -> np.ndarray:
+        """The camera's mount as the solve found it: the physical transform where the kinematics
+        were corrected, else ``T`` (what a simulated rig's ``true_pose`` is compared with)."""
+        phys = self.T_physical
+        return np.asarray(self.T, dtype=float) if phys is None else phys
+
     def set_sigma_from_covariance(self, cov: np.ndarray) -> None:
         """Store a 6x6 covariance (``[dt, dphi]`` order, see ``covariance``) and the scalar sigmas."""
         cov = np.asarray(cov, dtype=float)
@@ -93,6 +107,36 @@ class CalibrationResult:
         return out
 
 
+PHYSICAL_NOTE = ("the kinematics-corrected transform: valid only with the arm's corrected kinematics "
+                 "(robot_kinematics.correction applied to the robot description); with the poses the controller "
+                 "reports, use matrix")
+
+
+def deploy_with_reported_poses(result: CalibrationResult) -> None:
+    """Make each camera's ``T`` the transform that goes with the controller's reported TCP poses.
+
+    With the arm's kinematic corrections estimated (``robot_kinematics.applied``), the solve's
+    camera transforms are the physical ones, valid only through the corrected kinematics, which
+    no controller applies to the TCP pose it reports; the transforms solved through the nominal
+    kinematics (``robot_kinematics.uncorrected``) are the ones a user deploys. They become ``T``
+    (calibration.yaml's ``matrix``, every export); the physical ones stay beside them as
+    ``extra["physical"]`` (calibration.yaml's ``cameras.<name>.physical``). The 1-sigma and
+    covariance are the solve's (they hold the arm's kinematic share). Nothing changes when the
+    corrections were not estimated."""
+    kin = result.extra.get("robot_kinematics") or {}
+    unc = kin.get("uncorrected") or {}
+    if not kin.get("applied") or not unc:
+        return
+    for name, cam in result.cameras.items():
+        if name not in unc or cam.T_physical is not None:
+            continue
+        phys = np.asarray(cam.T, dtype=float)
+        cam.T = np.asarray(unc[name], dtype=float)
+        cam.extra["physical"] = {"matrix": _clean(phys), "translation_m": _clean(phys[:3, 3]),
+                                 "quaternion_xyzw": _clean(tf.quat_from_matrix(phys[:3, :3])), "note": PHYSICAL_NOTE}
+    result.extra["robot_kinematics"] = {k: v for k, v in kin.items() if k != "uncorrected"}
+
+
 def _clean(a) -> list:
     a = np.asarray(a, dtype=float)
     a = np.where(np.abs(a) < 1e-15, 0.0, a)
@@ -128,6 +172,7 @@ def read_calibration_yaml(path: str | Path) -> CalibrationResult:
                 sigma_rotation_deg=sig.get("rotation_deg"), sigma_translation_mm=sig.get("translation_mm"),
                 covariance=np.asarray(c["covariance_dt_dphi"]) if "covariance_dt_dphi" in c else None,
                 intrinsics=c.get("intrinsics"),
+                extra={"physical": c["physical"]} if isinstance(c.get("physical"), dict) else {},
             )
         return CalibrationResult(cameras=cams, method=str(d["method"]), samples_used=int(d["samples_used"]),
                                  warnings=list(d.get("warnings") or []))

@@ -53,7 +53,9 @@ def test_demo_runs_end_to_end(demo_run):
     # robot's share until the errors-in-variables solve of issue 10 lands).
     cal = yaml.safe_load((out / "calibration.yaml").read_text())
     for name, T in _truth().items():
-        rot, t = tf.pose_error(np.asarray(cal["cameras"][name]["matrix"]), T)
+        # the truth is the camera's mount: the physical transform where the kinematics were corrected
+        cam = cal["cameras"][name]
+        rot, t = tf.pose_error(np.asarray(cam.get("physical", cam)["matrix"]), T)
         sig = cal["cameras"][name]["sigma"]
         assert np.degrees(rot) < 0.15, (name, np.degrees(rot), sig)
         assert t * 1e3 < 2.0, (name, t * 1e3, sig)
@@ -82,7 +84,9 @@ def test_printed_errors_are_the_true_errors(demo_run):
     for name, T in _truth().items():
         m = re.search(rf"^\s+{name}\s+(wrist|fixed)\s+(\S+)\s+(\S+)\s+(\S+)\s+(\S+)\s*$", text, re.M)
         assert m, text
-        rot, t = tf.pose_error(np.asarray(cal["cameras"][name]["matrix"]), T)
+        # the truth is the camera's mount: the physical transform where the kinematics were corrected
+        cam = cal["cameras"][name]
+        rot, t = tf.pose_error(np.asarray(cam.get("physical", cam)["matrix"]), T)
         assert float(m.group(2)) == pytest.approx(np.degrees(rot), abs=1e-4)
         assert float(m.group(4)) == pytest.approx(t * 1e3, abs=1e-3)
         sig = cal["cameras"][name]["sigma"]
