@@ -240,6 +240,7 @@ def summary(result, written: Path) -> str:
     """A few labelled lines: each camera's pose (mm, degrees) and 1-sigma, residuals, warnings."""
     import numpy as np
     from hybrid_handeye import transforms as tf
+    from hybrid_handeye.calibrate.result import inflation_text
 
     lines = [f"calibration ({result.method}, {result.samples_used} samples) -> {written}"]
     for name, c in result.cameras.items():
@@ -258,6 +259,9 @@ def summary(result, written: Path) -> str:
                 line += f"; robot kinematics' share {kin['translation_mm']:.3f} mm, {kin['rotation_deg']:.4f} deg"
             if emp:
                 line += f"; empirical {emp['translation_mm']:.3f} mm, {emp['rotation_deg']:.4f} deg"
+            inflated = inflation_text({q: f["factor"] for q, f in (c.extra.get("sigma_inflation") or {}).items()})
+            if inflated:
+                line += f"; inflated: {inflated}"
             line += ")"
         lines.append(line)
     noise = result.extra.get("noise") or {}

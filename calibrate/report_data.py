@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from hybrid_handeye import transforms as tf
-from hybrid_handeye.calibrate.result import CalibrationResult
+from hybrid_handeye.calibrate.result import CalibrationResult, inflation_text
 from hybrid_handeye.calibrate.solve_record import Convergence, SolveRecord
 
 HIGH_RMS_PX = 1.0  # a view above this reprojection RMS is listed in the warnings
@@ -312,23 +312,27 @@ def camera_rows(data: ReportData) -> list[dict]:
 
 def uncertainty_rows(data: ReportData) -> list[dict]:
     """Per camera with an empirical 1-sigma (calibration.yaml's ``sigma_empirical``): the model's
-    and the jackknife's 1-sigma side by side, their ratios (empirical / model) and whether they
-    disagree by more than the solve's warning threshold."""
+    1-sigma the jackknife is compared with (``sigma_empirical.model_seen``, the part of the model a
+    jackknife can see; the whole model's where the solve gave no such part), the jackknife's, their
+    ratios (empirical / model), whether they disagree beyond the solve's threshold (the test of
+    its disagreement warning) and the reported 1-sigma with its inflation factors
+    (``sigma_inflation.<quantity>.factor``, 1: not inflated)."""
     from hybrid_handeye.calibrate.bundle.empirical import DISAGREE
 
     rows = []
     for name, cam in data.result.cameras.items():
-        emp = (cam.extra or {}).get("sigma_empirical")
+        extra = cam.extra or {}
+        emp = extra.get("sigma_empirical")
         if not emp:
             continue
-        # the model's own 1-sigma: ``sigma_model`` when the reported one was inflated to the jackknife's
-        model = (cam.extra or {}).get("sigma_model") or {"translation_mm": cam.sigma_translation_mm,
-                                                          "rotation_deg": cam.sigma_rotation_deg}
+        model = emp.get("model_seen") or extra.get("sigma_model") or {
+            "translation_mm": cam.sigma_translation_mm, "rotation_deg": cam.sigma_rotation_deg}
+        inflation = {q: float(f.get("factor", 1.0)) for q, f in (extra.get("sigma_inflation") or {}).items()}
         row = {"camera": name, "model_t_mm": model["translation_mm"], "model_rot_deg": model["rotation_deg"],
                "emp_t_mm": float(emp["translation_mm"]), "emp_rot_deg": float(emp["rotation_deg"]),
                "units": int(emp["units"]), "by": str(emp["by"]),
                "reported_t_mm": cam.sigma_translation_mm, "reported_rot_deg": cam.sigma_rotation_deg,
-               "inflated": bool((cam.extra or {}).get("sigma_inflation"))}
+               "inflation": inflation, "inflated": inflation_text(inflation)}
         row["ratio_t"] = row["emp_t_mm"] / row["model_t_mm"] if row["model_t_mm"] else None
         row["ratio_rot"] = row["emp_rot_deg"] / row["model_rot_deg"] if row["model_rot_deg"] else None
         ratios = [r for r in (row["ratio_t"], row["ratio_rot"]) if r is not None]

@@ -141,21 +141,25 @@ UNCERTAINTY_HEADER = ["camera", "model 1-sigma trans (mm)", "empirical 1-sigma t
                       "jackknife over", "agree within 2x", "reported 1-sigma trans (mm), rot (deg)"]
 UNCERTAINTY_TEXT = ("Beside the model's 1-sigma (from the noise levels below and the geometry of the views), an "
                     "empirical one: a delete-one jackknife of the solve over the units named (groups of board "
-                    "poses, or blocks of samples). About equal: the noise model explains the scatter of the "
-                    "answer. Empirical well above the model: an error the model leaves out (pose-dependent robot "
-                    "kinematics, intrinsics, a board that moved); trust the empirical value. Well below: the "
-                    "model over-states a noise level, or too few units to tell. Where the jackknife exceeds the "
-                    "model beyond what its few units explain (a chi-square test at 95 %), the reported 1-sigma "
-                    "(calibration.yaml's sigma) is the jackknife's, marked 'inflated'; the model's stays as "
-                    "sigma_model.")
+                    "poses, or blocks of samples). The model's 1-sigma in this table is the part a jackknife can "
+                    "see: a kinematic error common to the whole session moves every unit alike, so its share is "
+                    "left out here (calibration.yaml: sigma_empirical.model_seen; the whole model's is "
+                    "sigma_model). About equal: the noise model explains the scatter of the answer. Empirical "
+                    "well above the model: an error the model leaves out (pose-dependent robot kinematics, "
+                    "intrinsics, a board that moved); trust the empirical value. Well below: the model "
+                    "over-states a noise level, or too few units to tell. Beyond 2x either way the solve warns "
+                    "(listed below). Where the jackknife exceeds the model beyond what its few units explain (a "
+                    "chi-square test at 95 %), the reported 1-sigma (calibration.yaml's sigma) is inflated to "
+                    "it; the last column then names the factor per quantity (reported over the model's 1-sigma, "
+                    "calibration.yaml's sigma_inflation.<quantity>.factor), as the terminal's warning does.")
 
 
 def _uncertainty_cells(r: dict) -> list[str]:
     return [r["camera"], _fmt(r["model_t_mm"], ".3f"), f"{r['emp_t_mm']:.3f}", _fmt(r["ratio_t"], ".2f"),
             _fmt(r["model_rot_deg"], ".4f"), f"{r['emp_rot_deg']:.4f}", _fmt(r["ratio_rot"], ".2f"),
-            f"{r['units']} {r['by']}", "no: see below" if r["disagree"] else "yes",
+            f"{r['units']} {r['by']}", "no: see the warning below" if r["disagree"] else "yes",
             f"{_fmt(r['reported_t_mm'], '.3f')}, {_fmt(r['reported_rot_deg'], '.4f')}"
-            + (" (inflated)" if r["inflated"] else "")]
+            + (f" (inflated: {r['inflated']})" if r["inflated"] else "")]
 
 
 NOISE_HEADER = ["noise level", "estimate", "per tool axis x, y, z"]

@@ -26,6 +26,22 @@ def sigma_of_covariance(cov: np.ndarray) -> dict[str, float]:
             "rotation_deg": float(np.degrees(np.sqrt(max(np.trace(cov[3:, 3:]), 0.0))))}
 
 
+QUANTITIES = (("translation", "translation_mm"), ("rotation", "rotation_deg"))
+
+
+def inflation_of(model: dict, reported: dict) -> dict[str, float]:
+    """The one inflation factor per quantity: the reported 1-sigma over the model's
+    (``{"translation": f, "rotation": f}``, 1: not inflated), from two ``sigma_of_covariance``
+    dicts. The terminal, calibration.yaml (``sigma_inflation.<quantity>.factor``) and the report
+    all give this figure."""
+    return {q: (float(reported[k]) / float(model[k]) if model.get(k) else 1.0) for q, k in QUANTITIES}
+
+
+def inflation_text(factors: dict) -> str:
+    """``"translation x1.08, rotation x1.18"``: the quantities inflated (factor above 1)."""
+    return ", ".join(f"{q} x{f:.2f}" for q, f in factors.items() if round(f, 3) > 1.0)
+
+
 @dataclass
 class CameraResult:
     name: str

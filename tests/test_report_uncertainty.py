@@ -46,16 +46,27 @@ def test_report_shows_the_empirical_sigma_beside_the_model_one(solved):
     assert set(rows) == {"wrist", "fixed"}
     for name, row in rows.items():
         c = y["cameras"][name]
-        emp, model = c["sigma_empirical"], c.get("sigma_model", c["sigma"])  # the model's own, before inflation
+        # compared with: the part of the model a jackknife sees (the disagreement warning's test)
+        emp = c["sigma_empirical"]
+        model = emp["model_seen"]
         assert emp["by"] == "groups" and emp["units"] == 5
         assert row[1] == f"{model['translation_mm']:.3f}" and row[2] == f"{emp['translation_mm']:.3f}"
         assert row[4] == f"{model['rotation_deg']:.4f}" and row[5] == f"{emp['rotation_deg']:.4f}"
         rt, rr = emp["translation_mm"] / model["translation_mm"], emp["rotation_deg"] / model["rotation_deg"]
         assert row[3] == f"{rt:.2f}" and row[6] == f"{rr:.2f}"
         assert row[7] == "5 groups"
-        assert row[8] == ("yes" if 0.5 <= min(rt, rr) and max(rt, rr) <= 2 else "no: see below")
+        agree = 0.5 <= min(rt, rr) and max(rt, rr) <= 2
+        assert row[8] == ("yes" if agree else "no: see the warning below")
+        # the pointer points at a warning that exists, in calibration.yaml and in the section
+        said = [w for w in y.get("warnings", []) if f"camera '{name}'" in w and "disagree by more than" in w]
+        assert bool(said) == (not agree), (row, said)
         reported = f"{c['sigma']['translation_mm']:.3f}, {c['sigma']['rotation_deg']:.4f}"
-        assert row[9] == reported + (" (inflated)" if "sigma_inflation" in c else "")
+        inflated = {q: f["factor"] for q, f in (c.get("sigma_inflation") or {}).items() if round(f["factor"], 3) > 1}
+        for q, f in inflated.items():  # the one factor: the reported 1-sigma over the model's
+            key = "translation_mm" if q == "translation" else "rotation_deg"
+            assert f == pytest.approx(c["sigma"][key] / c["sigma_model"][key], rel=1e-9)
+        text = ", ".join(f"{q} x{f:.2f}" for q, f in inflated.items())
+        assert row[9] == reported + (f" (inflated: {text})" if inflated else "")
     assert "Uncertainty: the model's and the empirical 1-sigma" in md
 
 
@@ -94,7 +105,7 @@ def test_a_disagreement_is_shown_with_its_warning(tmp_path, factor, agree):
     unc = sections["uncertainty"]
     row = unc.table[1][0]
     assert row[3] == f"{factor:.2f}" and row[7] == "6 samples"
-    assert row[8] == ("yes" if agree else "no: see below")
+    assert row[8] == ("yes" if agree else "no: see the warning below")
     assert bool(unc.items) == (not agree) and all("disagree by more than 2x" in w for w in unc.items)
     if not agree:
         assert ("larger" if factor > 1 else "smaller") in unc.items[0]
@@ -111,12 +122,12 @@ def test_an_inflated_sigma_shows_the_models_own_beside_the_reported_one():
     c = res.cameras["wrist"]
     model_t, model_r = c.sigma_translation_mm, c.sigma_rotation_deg
     c.extra["sigma_model"] = {"translation_mm": model_t, "rotation_deg": model_r}
-    c.extra["sigma_inflation"] = {"translation": {"factor": 9.0}}
+    c.extra["sigma_inflation"] = {"translation": {"factor": 3.0}, "rotation": {"factor": 1.0}}
     c.sigma_translation_mm = 3.0 * model_t  # the reported one: the jackknife's
     sections = {s.key: s for s in report_html.sections(ReportData(result=res, noise=dict(res.extra["noise"])), [], [])}
     row = sections["uncertainty"].table[1][0]
     assert row[1] == f"{model_t:.3f}" and row[3] == "3.00"  # against the model's own sigma
-    assert row[9] == f"{3.0 * model_t:.3f}, {model_r:.4f} (inflated)"
+    assert row[9] == f"{3.0 * model_t:.3f}, {model_r:.4f} (inflated: translation x3.00)"
 
 
 def test_report_shows_how_the_arms_kinematics_were_handled(solved):

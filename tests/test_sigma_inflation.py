@@ -79,7 +79,11 @@ def test_inflated_sigma_covers_a_pose_dependent_arm_error(correlated_arm):
                 f.items(), c, m, (emp["translation_mm"] * 1e-3, np.radians(emp["rotation_deg"]))):
             assert np.isclose(sig_rep, sig_emp if fb["factor"] > 1 else sig_model, rtol=1e-6), (name, fb)
         assert np.isclose(extra["sigma_model"]["translation_mm"], m[0] * 1e3)
-        assert extra["sigma_inflation"]["translation"]["factor"] == f["translation"]["factor"]
+        # calibration.yaml's one factor per quantity is the reported 1-sigma over the model's; the test's
+        # variance factor (on the part of the model a jackknife sees) is kept beside it
+        for q, k in (("translation", 0), ("rotation", 1)):
+            assert np.isclose(extra["sigma_inflation"][q]["factor"], c[k] / m[k], rtol=1e-9)
+            assert extra["sigma_inflation"][q]["test"]["variance_factor"] == f[q]["factor"]
         if any(fb["factor"] > 1 for fb in f.values()):
             assert any("inflated" in w and "pose-dependent" in w and "sigma_model" in w for w in res.warnings)
     rms = lambda v: float(np.sqrt(np.mean(np.square(v))))  # noqa: E731

@@ -35,6 +35,7 @@ from hybrid_handeye.calibrate.bundle.problem import Problem
 from hybrid_handeye.calibrate.bundle.result import BundleResult
 from hybrid_handeye.calibrate.bundle.robot import PINNED_SHARE, drop_unsupported
 from hybrid_handeye.calibrate.errors import CalibrationInputError, DegenerateDataError
+from hybrid_handeye.calibrate.result import sigma_of_covariance
 
 # errors in variables: the first pass's noise levels (pixels; robot m and rad per tool axis; the scale of
 # the kinematic prior, estimated only with the DH corrections: calibrate/bundle/kinematic_scale.py), then estimated
@@ -259,6 +260,9 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
             kin_info["uncorrected"] = {n: T.tolist() for n, T in uncorrected.items() if n in state.cams}
     # the jackknife sees no session-wide kinematic bias: compared with the share it can see
     visible = {n: c + seen.get(n, 0.0) for n, c in cams_cov.items()}
+    for n in emp:  # what the jackknife is compared with (the disagreement warning's test)
+        if n in visible:
+            emp[n]["model_seen"] = sigma_of_covariance(visible[n])
     warnings += disagreement_warnings(emp, visible)
     if prob.kin is not None:
         cams_cov = {n: c + shares[n] if n in shares else c for n, c in cams_cov.items()}
@@ -269,7 +273,7 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
             inflation[n] = f
             if any(b["factor"] > 1 for b in f.values()):
                 cams_cov[n] = inflate(visible[n], f) + (model_cov[n] - visible[n])
-                warnings.append(inflation_warning(n, model_cov[n], f, j["units"], j["by"], visible[n]))
+                warnings.append(inflation_warning(n, model_cov[n], cams_cov[n], j["units"], j["by"], visible[n]))
     board_cov = {k[1]: v for k, v in cov.items() if k[0] == "board"}
     isig = {n: {"fx": s[0], "fy": s[1], "cx": s[2], "cy": s[3], "dist": list(s[4:])}
             for (kind, n), s in cov.items() if kind == "intr"}

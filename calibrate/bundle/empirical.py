@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle.problem import Problem
-from hybrid_handeye.calibrate.result import sigma_of_covariance
+from hybrid_handeye.calibrate.result import inflation_of, inflation_text, sigma_of_covariance
 from scipy.stats import chi2
 
 MAX_UNITS = 8  # jackknife units (groups or sample blocks)
@@ -122,16 +122,18 @@ def inflate(cov: np.ndarray, factors: dict) -> np.ndarray:
     return cov * np.outer(d, d)
 
 
-def inflation_warning(name: str, model: np.ndarray, factors: dict, units: int, by: str,
+def inflation_warning(name: str, model: np.ndarray, reported: np.ndarray, units: int, by: str,
                       visible: np.ndarray | None = None) -> str:
-    """The warning for a camera whose covariance was inflated (``model``: the model's 6x6;
-    ``visible``: the part of it a jackknife can see, when the arm's kinematic share is left out)."""
+    """The warning for a camera whose covariance was inflated (``model``: the model's 6x6,
+    ``reported``: the inflated one; ``visible``: the part of the model a jackknife can see, when
+    the arm's kinematic share is left out). The factors named are the reported 1-sigma over the
+    model's (calibrate.result.inflation_of), as calibration.yaml and the report give them."""
     def sig(c):
         s = sigma_of_covariance(c)
         return s["translation_mm"], s["rotation_deg"]
 
     m_mm, m_deg = sig(model)
-    what = ", ".join(f"{k} x{np.sqrt(f['factor']):.2f}" for k, f in factors.items() if f["factor"] > 1)
+    what = inflation_text(inflation_of(sigma_of_covariance(model), sigma_of_covariance(reported)))
     if visible is None or np.allclose(visible, model):
         than = f"the model's ({m_mm:.3f} mm, {m_deg:.4f} deg"
     else:

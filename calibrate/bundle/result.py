@@ -69,7 +69,7 @@ class BundleResult:
         return project_points(self.T_cam_board(view), board_points[view.corner_ids], intr.K, intr.dist)
 
     def to_calibration_result(self, dataset, method: str = "bundle"):
-        from hybrid_handeye.calibrate.result import CalibrationResult, CameraResult, sigma_of_covariance
+        from hybrid_handeye.calibrate.result import CalibrationResult, CameraResult, inflation_of, sigma_of_covariance
 
         cams = {}
         for name, T in self.cameras.items():
@@ -87,10 +87,15 @@ class BundleResult:
             if name in self.empirical_sigma:
                 c.extra["sigma_empirical"] = dict(self.empirical_sigma[name])
             if name in self.sigma_inflation:
-                m = self.model_covariance[name]
-                c.extra["sigma_model"] = sigma_of_covariance(m)
-                c.extra["sigma_inflation"] = {b: {k: float(v) for k, v in f.items()}
-                                              for b, f in self.sigma_inflation[name].items()}
+                model = sigma_of_covariance(self.model_covariance[name])
+                c.extra["sigma_model"] = model
+                factor = inflation_of(model, sigma_of_covariance(self.covariance[name]))
+                # per quantity: the one factor (reported 1-sigma / the model's) and the jackknife test
+                # behind it (its variance factor on the part of the model the jackknife sees)
+                c.extra["sigma_inflation"] = {
+                    b: {"factor": factor[b], "test": {("variance_factor" if k == "factor" else k): float(v)
+                                                      for k, v in f.items()}}
+                    for b, f in self.sigma_inflation[name].items()}
             if name in self.kinematics.get("sigma_share", {}):
                 c.extra["sigma_robot_kinematics"] = dict(self.kinematics["sigma_share"][name])
             cams[name] = c
