@@ -92,6 +92,9 @@ def run(args) -> int:
 
         refuse_image_options(args, path)
         result, data = _calibrate_pose_table(path, args.method, options, guess, args.initial_guess)
+        from hybrid_handeye.calibrate.report import prepare_poses
+
+        prepare_poses(result, data, source=str(path))  # the derived warnings and the verdict, before writing
         try:
             with staged_output(out_dir) as stage:  # swapped in whole: never mixed with an older result
                 write_calibration_yaml(result, stage)
@@ -236,13 +239,37 @@ def _write_pose_report(result, data, out_dir: Path, path: Path, frames) -> Path 
         return None
 
 
+def verdict_lines(result) -> list[str]:
+    """The terminal's opening: the verdict and its reasons (calibration.yaml's ``verdict``)."""
+    from hybrid_handeye.calibrate.verdict import judge
+
+    v = result.extra.get("verdict") or judge(result).to_dict()
+    return [f"verdict: {v['answer'].upper()}"] + [f"  {r}" for r in v["reasons"]]
+
+
+def deploy_line(result, written: Path) -> str:
+    """Which transform to deploy and where it went."""
+    from hybrid_handeye.calibrate.export import EXPORT_FILES
+
+    names = ", ".join(f"T_{c.parent}_{n}" for n, c in result.cameras.items())
+    exports = [n for n in EXPORT_FILES if (written.parent / n).exists()]
+    line = f"deploy: each camera's matrix ({names}) in {written}" + (
+        f", the same in {', '.join(exports)} beside it" if exports else "")
+    if any(c.T_physical is not None for c in result.cameras.values()):
+        line += ("; they go with the TCP poses the controller reports (the physical transforms beside them need "
+                 "the arm's kinematic corrections applied: docs/CALIBRATE.md)")
+    return line
+
+
 def summary(result, written: Path) -> str:
     """A few labelled lines: each camera's pose (mm, degrees) and 1-sigma, residuals, warnings."""
     import numpy as np
     from hybrid_handeye import transforms as tf
     from hybrid_handeye.calibrate.result import inflation_text
 
-    lines = [f"calibration ({result.method}, {result.samples_used} samples) -> {written}"]
+    lines = verdict_lines(result)
+    lines.append(f"calibration ({result.method}, {result.samples_used} samples) -> {written}")
+    lines.append(deploy_line(result, written))
     for name, c in result.cameras.items():
         T = np.asarray(c.T)
         t = T[:3, 3] * 1e3

@@ -30,6 +30,7 @@ def calibrate_path(input_path, out_dir, method: str = "auto", initial_guess=None
     """
     from hybrid_handeye.calibrate.dataset import load_dataset
     from hybrid_handeye.calibrate.output import staged_output
+    from hybrid_handeye.calibrate.report import prepare
     from hybrid_handeye.calibrate.result import write_calibration_yaml
     from hybrid_handeye.calibrate.solve_options import SolveOptions
 
@@ -47,6 +48,7 @@ def calibrate_path(input_path, out_dir, method: str = "auto", initial_guess=None
         result = solve_pose_level(dataset, method, initial_guess, opts.handeye_method)
     result.extra = {"input": str(input_path), **result.extra}
     result.warnings = list(dataset.warnings) + list(result.warnings)
+    data = prepare(result, dataset)  # the derived warnings and the verdict, before anything is written
     with staged_output(out_dir) as stage:  # swapped in whole: never mixed with an older result
         write_calibration_yaml(result, stage)
         if opts.report:
@@ -54,7 +56,7 @@ def calibrate_path(input_path, out_dir, method: str = "auto", initial_guess=None
 
             if progress is not None:
                 progress.line("writing the report")
-            write_report(result, dataset, stage, frames=opts.frames)
+            write_report(result, dataset, stage, frames=opts.frames, data=data)
     return result
 
 

@@ -27,8 +27,6 @@ from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.result import CalibrationResult, inflation_text
 from hybrid_handeye.calibrate.solve_record import Convergence, SolveRecord
 
-HIGH_RMS_PX = 1.0  # a view above this reprojection RMS is listed in the warnings
-
 
 # ---------------------------------------------------------------- the data a report shows ---------------
 @dataclass
@@ -379,17 +377,13 @@ def group_rows(data: ReportData) -> list[dict]:
 
 
 def derived_warnings(data: ReportData) -> list[str]:
-    out = list(data.result.warnings) + list(data.warnings)
-    high = [v for v in data.views if not v.outlier and v.rms_px > HIGH_RMS_PX]
-    if high:
-        names = ", ".join(f"{v.camera}:{v.sample}" for v in sorted(high, key=lambda v: -v.rms_px)[:8])
-        out.append(f"{len(high)} views kept in the solve have a reprojection RMS above {HIGH_RMS_PX:.1f} px "
-                   f"({names}{', ...' if len(high) > 8 else ''}): check focus, motion blur and the board's flatness.")
-    for r in camera_rows(data):
-        if r["sigma_t_mm"] is None and data.result.cameras[r["camera"]].covariance is None:
-            out.append(f"camera '{r['camera']}': no 1-sigma was estimated by method {data.result.method}.")
-        if data.views and r["views"] == 0:
-            out.append(f"camera '{r['camera']}' has no views with the board seen.")
+    """The report's warnings: the result's (the solve's and calibrate.verdict.result_warnings,
+    which calibration.yaml and the terminal have too), then what only the report met (a figure
+    it could not draw, views it could not place)."""
+    from hybrid_handeye.calibrate.verdict import result_warnings
+
+    out = list(data.result.warnings)
+    out += [w for w in result_warnings(data.result) + data.warnings if w not in out]
     return out
 
 

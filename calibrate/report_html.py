@@ -315,12 +315,41 @@ class Section:
     warn: bool = False  # the list is of warnings
 
 
+def verdict_of(result):
+    """The result's verdict as calibration.yaml has it (``{answer, reasons}``), judged here for a
+    result that was not finished (calibrate.verdict)."""
+    from hybrid_handeye.calibrate.verdict import judge
+
+    return result.extra.get("verdict") or judge(result).to_dict()
+
+
+def deploy_text(result, export_files) -> str:
+    """Which transform to deploy and where it went."""
+    names = ", ".join(f"T_{c.parent}_{n}" for n, c in result.cameras.items())
+    text = (f"Deploy each camera's matrix ({names}): calibration.yaml cameras.<name>.matrix"
+            + (f", and the same transforms in {', '.join(export_files)}" if export_files else "") + ".")
+    if any(c.T_physical is not None for c in result.cameras.values()):
+        text += (" These go with the TCP poses the controller reports. The physical transforms beside them "
+                 "(cameras.<name>.physical) hold only with the arm's kinematic corrections applied to the robot "
+                 "description (see Robot kinematics).")
+    return text
+
+
+OPENING = 2  # the verdict and the deploy sections come before the summary list
+
+
+def _opening(data: ReportData, export_files) -> list[Section]:
+    v = verdict_of(data.result)
+    return [Section("verdict", f"Verdict: {v['answer']}", items=tuple(v["reasons"]), warn=v["answer"] != "use it"),
+            Section("deploy", "Deploy", text=deploy_text(data.result, export_files))]
+
+
 def sections(data: ReportData, figures, export_files) -> list[Section]:
     """What the report says, in order: cameras, the model's and the empirical 1-sigma, the noise
     levels, intrinsics, errors against the truth, warnings, outliers, the figure sections (groups
     with its table), the files written."""
     rows = camera_rows(data)
-    out = [Section("cameras", "Cameras", table=_camera_table(data, rows))]
+    out = [*_opening(data, export_files), Section("cameras", "Cameras", table=_camera_table(data, rows))]
     unc = uncertainty_rows(data)
     if unc:
         out.append(Section("uncertainty", "Uncertainty: the model's and the empirical 1-sigma", text=UNCERTAINTY_TEXT,
@@ -361,8 +390,9 @@ def sections(data: ReportData, figures, export_files) -> list[Section]:
 
 def _markdown(data: ReportData, figures, export_files) -> str:
     out = ["# Hand-eye calibration report", ""]
-    out += [f"- **{k}**: {v}" for k, v in _summary_lines(data)] + [""]
-    for sec in sections(data, figures, export_files):
+    for i, sec in enumerate(sections(data, figures, export_files)):
+        if i == OPENING:
+            out += [f"- **{k}**: {v}" for k, v in _summary_lines(data)] + [""]
         out += [f"## {sec.title}", ""]
         if sec.text is not None:
             out += [sec.text, ""]
@@ -395,10 +425,11 @@ def _html(data: ReportData, figures, files_dir: Path, export_files) -> str:
                 f"<figcaption>{html.escape(caption)}</figcaption></figure>")
 
     parts = ["<!DOCTYPE html><html><head><meta charset='utf-8'><title>Hand-eye calibration report</title>",
-             f"<style>{_CSS}</style></head><body><h1>Hand-eye calibration report</h1><dl>"]
-    parts += [f"<dt>{html.escape(k)}</dt><dd>{html.escape(v)}</dd>" for k, v in _summary_lines(data)]
-    parts.append("</dl>")
-    for sec in sections(data, figures, export_files):
+             f"<style>{_CSS}</style></head><body><h1>Hand-eye calibration report</h1>"]
+    for i, sec in enumerate(sections(data, figures, export_files)):
+        if i == OPENING:
+            parts.append("<dl>" + "".join(f"<dt>{html.escape(k)}</dt><dd>{html.escape(v)}</dd>"
+                                          for k, v in _summary_lines(data)) + "</dl>")
         parts.append(f"<h2 id='{sec.key}'>{html.escape(sec.title)}</h2>")
         if sec.text is not None:
             parts.append(f"<p>{html.escape(sec.text)}</p>")

@@ -116,7 +116,8 @@ class CalibrationResult:
                 entry["intrinsics"] = plain(c.intrinsics)
             entry.update(plain(c.extra))
             cams[name] = entry
-        out = {"cameras": cams, "method": self.method, "samples_used": int(self.samples_used)}
+        out = {"verdict": plain(self.extra["verdict"])} if "verdict" in self.extra else {}
+        out.update({"cameras": cams, "method": self.method, "samples_used": int(self.samples_used)})
         if self.warnings:
             out["warnings"] = list(self.warnings)
         out.update(plain(self.extra))

@@ -60,7 +60,13 @@ def test_walkthrough_report_rms_is_the_bundles(walkthrough):
     # perfect renders: the solve's residuals are the corner noise, a small fraction of a pixel
     assert max(v.rms_px for v in data.views) < 0.3
     assert not [w for w in result.warnings if "focus" in w]
-    assert "focus" not in (out / "cal" / "report.md").read_text()
+    md = (out / "cal" / "report.md").read_text()
+    assert "focus" not in md
+    # a good simulated result says use it, first, alike in calibration.yaml and the report
+    saved = yaml.safe_load((out / "cal" / "calibration.yaml").read_text())
+    assert list(saved)[0] == "verdict" and saved["verdict"]["answer"] == "use it", saved["verdict"]
+    assert md.split("\n## ")[1].startswith("Verdict: use it")
+    assert all(f"- {r}" in md for r in saved["verdict"]["reasons"])
 
 
 def test_shipped_recording_report_rms_is_the_bundles(tmp_path):
