@@ -23,6 +23,14 @@ def _figure(w_in: float, h_in: float):
     return fig
 
 
+def _margins(fig, left=0.8, right=0.2, bottom=0.55, top=0.35, wspace=0.45, hspace=0.35) -> None:
+    """Fixed margins in inches (room for the tick labels, axis labels and titles): the layout
+    engines (tight_layout) draw every figure once more to measure it, half of its time."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h, wspace=wspace,
+                        hspace=hspace)
+
+
 def _png(fig) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=DPI)
@@ -61,7 +69,7 @@ def residuals_per_view(data) -> bytes | None:
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
     ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
+    _margins(fig)
     return _png(fig)
 
 
@@ -85,7 +93,7 @@ def residual_distribution(data) -> bytes | None:
         ax.set_xlabel("du (px)")
         ax.set_ylabel("dv (px)")
         ax.grid(alpha=0.3)
-    fig.tight_layout()
+    _margins(fig, left=0.7, top=0.4, wspace=0.35)
     return _png(fig)
 
 
@@ -181,7 +189,7 @@ def pose_residuals(data) -> bytes | None:
         ax.set_ylim(bottom=0)
         ax.grid(alpha=0.3)
     ax.set_xlabel("sample")
-    fig.tight_layout()
+    _margins(fig, hspace=0.25)
     return _png(fig)
 
 
@@ -210,7 +218,7 @@ def groups(data) -> bytes | None:
     ax.set_xticks(x, [str(group_number(r["group"])) for r in rows])
     ax.set_xlabel("group")
     ax.grid(alpha=0.3, axis="y")
-    fig.tight_layout()
+    _margins(fig)
     return _png(fig)
 
 
@@ -254,7 +262,7 @@ def convergence_figure(costs, round_iterations=()):
     ax.set_xlabel("iteration" + (" (dashed: a new round)" if starts else ""))
     ax.set_ylabel("cost")
     ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
+    _margins(fig, left=0.85)
     return fig
 
 
@@ -326,5 +334,5 @@ def rig_3d(data) -> bytes | None:
     ax.set_zlabel("z (m)")
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8, loc="upper left")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.02, top=0.98)
     return _png(fig)
