@@ -157,6 +157,7 @@ def run_demo(out_dir: str | Path = DEFAULT_OUT, groups: int = DEFAULT_GROUPS, se
     from hybrid_handeye.acquire.session import run_session
     from hybrid_handeye.calibrate.pipeline import calibrate_path
     from hybrid_handeye.calibrate.result import read_calibration_yaml
+    from hybrid_handeye.recordings.calibration_file import CALIBRATION_FILE
     from hybrid_handeye.recordings.rig import parse_rig
 
     if isinstance(groups, bool) or int(groups) < 1:
@@ -203,7 +204,7 @@ def run_demo(out_dir: str | Path = DEFAULT_OUT, groups: int = DEFAULT_GROUPS, se
     times["solve"] = time.perf_counter() - t1
     times["total"] = time.perf_counter() - t0
 
-    calibration = out / "calibration.yaml"
+    calibration = out / CALIBRATION_FILE
     result = read_calibration_yaml(calibration)
     report = out / "report.html"
     return DemoOutcome(out_dir=out, recording=recording, calibration=calibration,
@@ -233,9 +234,10 @@ def run(args) -> int:
 
 
 def _method(path: Path) -> str:
-    import yaml
+    from hybrid_handeye.recordings.calibration_file import read_calibration_file
+    from hybrid_handeye.recordings.errors import RecordingError
 
     try:
-        return str((yaml.safe_load(path.read_text()) or {}).get("method", "?"))
-    except (OSError, yaml.YAMLError):
+        return read_calibration_file(path).method
+    except (OSError, RecordingError):
         return "?"

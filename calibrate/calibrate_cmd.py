@@ -76,6 +76,7 @@ def run(args) -> int:
     from hybrid_handeye.calibrate.errors import CalibrationInputError
     from hybrid_handeye.calibrate.result import load_initial_guess, write_calibration_yaml
     from hybrid_handeye.calibrate.solve_options import SolveOptions
+    from hybrid_handeye.recordings.calibration_file import CALIBRATION_FILE
 
     path = Path(args.input)
     out_dir = Path(args.out)
@@ -102,7 +103,7 @@ def run(args) -> int:
                     report = out_dir / "report.html"
         except OSError as exc:
             raise _out_error(out_dir, exc) from None
-        written = out_dir / "calibration.yaml"
+        written = out_dir / CALIBRATION_FILE
     elif suffix == ".mcap" or path.is_dir():
         from hybrid_handeye.calibrate import pipeline
         from hybrid_handeye.calibrate.progress import Progress
@@ -113,7 +114,7 @@ def run(args) -> int:
                                              progress=progress)
         finally:
             progress.finish()
-        written = out_dir / "calibration.yaml"
+        written = out_dir / CALIBRATION_FILE
         if (out_dir / "report.html").exists() and options.report:
             report = out_dir / "report.html"
     else:
@@ -149,11 +150,12 @@ def check_output_dir(out_dir: Path) -> None:
     import os
 
     from hybrid_handeye.calibrate.errors import CalibrationInputError
+    from hybrid_handeye.recordings.calibration_file import CALIBRATION_FILE
 
     if out_dir.exists() and not out_dir.is_dir():
         raise CalibrationInputError(f"--out {out_dir} is an existing file, not a folder. Give a folder for "
                                     "calibration.yaml and the report (it is created if missing).")
-    target = out_dir / "calibration.yaml"
+    target = out_dir / CALIBRATION_FILE
     if target.is_dir():
         raise CalibrationInputError(f"--out {out_dir}: {target} is a folder, so the result cannot be written "
                                     "there. Remove or rename it, or give another --out folder.")

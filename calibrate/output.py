@@ -27,8 +27,8 @@ from pathlib import Path
 
 from hybrid_handeye.calibrate.export import EXPORT_FILES
 from hybrid_handeye.calibrate.report_html import REPORT_FILES
+from hybrid_handeye.recordings.calibration_file import CALIBRATION_FILE
 
-CALIBRATION_FILE = "calibration.yaml"
 OWNED = (CALIBRATION_FILE, "report.html", "report.md", REPORT_FILES, *EXPORT_FILES)
 STAGE_PREFIX = ".handeye-partial-"
 

@@ -1,8 +1,9 @@
 """The calibration result and ``DIR/calibration.yaml`` exactly as docs/CONTRACT.md gives it.
 
 Every solver (pose-level or image-level) returns a :class:`CalibrationResult`; the report and
-the exports read it; ``write_calibration_yaml`` / ``read_calibration_yaml`` are the one place
-the file format lives.
+the exports read it. :meth:`CalibrationResult.to_dict` is the file's content;
+``write_calibration_yaml`` / ``read_calibration_yaml`` go through the file's one module,
+:mod:`recordings.calibration_file`.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ import yaml
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.errors import CalibrationInputError
 from hybrid_handeye.calibrate.solve_record import SolveRecord
+from hybrid_handeye.recordings.calibration_file import read_calibration_file, write_calibration_file
+from hybrid_handeye.recordings.errors import RecordingError
 from hybrid_handeye.recordings.model import plain
 from hybrid_handeye.recordings.rig import yaml_problem
 
@@ -161,40 +164,24 @@ def _clean(a) -> list:
 
 
 def write_calibration_yaml(result: CalibrationResult, out_dir: str | Path) -> Path:
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "calibration.yaml"
-    tmp = path.with_suffix(".yaml.tmp")
-    tmp.write_text(yaml.safe_dump(result.to_dict(), sort_keys=False, default_flow_style=None))
-    tmp.replace(path)
-    return path
+    """``out_dir/calibration.yaml`` of ``result`` (the file's module: recordings.calibration_file)."""
+    return write_calibration_file(result.to_dict(), out_dir)
 
 
 def read_calibration_yaml(path: str | Path) -> CalibrationResult:
-    path = Path(path)
-    if path.is_dir():
-        path = path / "calibration.yaml"
-    if not path.exists():
-        raise CalibrationInputError(f"{path} does not exist; run 'handeye calibrate' to make it.")
+    """A result read back from its calibration.yaml (``path``: the file or its folder); no solver
+    record (``record`` None)."""
     try:
-        d = yaml.safe_load(path.read_text())
-        cams = {}
-        for name, c in d["cameras"].items():
-            T = np.asarray(c["matrix"], dtype=float)
-            if not tf.is_rigid(T, tol=1e-5):
-                raise CalibrationInputError(f"{path}: cameras.{name}.matrix is not a rigid 4x4 transform.")
-            sig = c.get("sigma") or {}
-            cams[name] = CameraResult(
-                name=name, mount=c["mount"], T=T,
-                sigma_rotation_deg=sig.get("rotation_deg"), sigma_translation_mm=sig.get("translation_mm"),
-                covariance=np.asarray(c["covariance_dt_dphi"]) if "covariance_dt_dphi" in c else None,
-                intrinsics=c.get("intrinsics"),
-                extra={"physical": c["physical"]} if isinstance(c.get("physical"), dict) else {},
-            )
-        return CalibrationResult(cameras=cams, method=str(d["method"]), samples_used=int(d["samples_used"]),
-                                 warnings=list(d.get("warnings") or []))
-    except (KeyError, TypeError, ValueError, yaml.YAMLError, AttributeError) as exc:
-        raise CalibrationInputError(f"{path} is not a calibration.yaml made by handeye ({exc}).") from None
+        f = read_calibration_file(path)
+    except RecordingError as exc:
+        raise CalibrationInputError(str(exc)) from exc
+    cams = {n: CameraResult(name=n, mount=c.mount, T=c.T, sigma_rotation_deg=c.sigma_rotation_deg,
+                            sigma_translation_mm=c.sigma_translation_mm, covariance=c.covariance,
+                            intrinsics=c.intrinsics, extra={"physical": c.physical} if c.physical else {})
+            for n, c in f.cameras.items()}
+    extra = {"verdict": f.verdict} if f.verdict else {}
+    return CalibrationResult(cameras=cams, method=f.method, samples_used=f.samples_used, warnings=list(f.warnings),
+                             extra=extra)
 
 
 GUESS_ORTHO_TOL = 0.05  # an initial guess's rotation may be this far from orthonormal (rounded tables)

@@ -9,7 +9,6 @@ frame tree."""
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,41 +21,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def calibrated_transforms(path) -> dict:
-    """``{camera: (parent, T_parent_camera)}`` from a ``calibration.yaml`` (its ``cameras``
-    section: ``parent`` and ``matrix`` per camera)."""
-    import numpy as np
-    import yaml
-    from hybrid_handeye.recordings.errors import RecordingError
-    from hybrid_handeye.recordings.rig import yaml_problem
+    """``{camera: (parent, T_parent_camera)}`` from a ``calibration.yaml`` (read by
+    :mod:`recordings.calibration_file`, the file's one module)."""
+    from hybrid_handeye.recordings.calibration_file import read_calibration_file
 
-    path = Path(path)
-    if not path.is_file():
-        raise RecordingError(f"calibration file {path} does not exist. Give the calibration.yaml that "
-                             "`handeye calibrate` wrote.")
-    try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except UnicodeDecodeError:
-        raise RecordingError(f"calibration file {path} is not UTF-8 text; give the calibration.yaml that "
-                             "`handeye calibrate` wrote.") from None
-    except yaml.YAMLError as exc:
-        raise RecordingError(f"calibration file {path} is not valid YAML ({yaml_problem(exc)}); give the "
-                             "calibration.yaml that `handeye calibrate` wrote.") from None
-    cams = (doc or {}).get("cameras") if isinstance(doc, dict) else None
-    if not isinstance(cams, dict) or not cams:
-        raise RecordingError(f"calibration file {path} has no 'cameras' section; give the calibration.yaml "
-                             "that `handeye calibrate` wrote.")
-    out = {}
-    for name, c in cams.items():
-        try:
-            T = np.asarray(c["matrix"], dtype=float)
-            parent = str(c.get("parent") or ("tcp" if c.get("mount") == "wrist" else "base"))
-        except (KeyError, TypeError, ValueError):
-            raise RecordingError(f"calibration file {path}: camera '{name}' needs a 4x4 'matrix' and a 'parent'.") \
-                from None
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-            raise RecordingError(f"calibration file {path}: camera '{name}' matrix must be a finite 4x4 transform.")
-        out[str(name)] = (parent, T)
-    return out
+    return {n: (c.parent, c.T) for n, c in read_calibration_file(path).cameras.items()}
 
 
 def run(args) -> int:

@@ -155,3 +155,24 @@ def test_the_ur_driver_loads_no_simulated_device():
             "print(sorted(m for m in sys.modules if m.startswith('hybrid_handeye.drivers.sim')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
     assert out.stdout.strip() == "[]", out.stdout
+
+
+def test_calibration_yaml_has_one_module_that_writes_and_reads_it():
+    """Only recordings/calibration_file.py names the file in a path or parses it: every other
+    module goes through it (CALIBRATION_FILE, write_calibration_file, read_calibration_file)."""
+    import ast
+
+    owner = ROOT / "recordings" / "calibration_file.py"
+    offenders = []
+    for path in ROOT.rglob("*.py"):
+        rel = path.relative_to(ROOT)
+        if path == owner or rel.parts[0] in ("tests", "benchmarks", ".venv") or "node_modules" in rel.parts:
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            # a path built to the file: <folder> / "calibration.yaml"
+            if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Div) and \
+                    isinstance(node.right, ast.Constant) and node.right.value == "calibration.yaml":
+                offenders.append(f"{rel}:{node.lineno}")
+    assert not offenders, offenders
+    text = owner.read_text(encoding="utf-8")
+    assert "def write_calibration_file" in text and "def read_calibration_file" in text
