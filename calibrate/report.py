@@ -11,7 +11,7 @@ Two entry points:
 
 What the report says is computed in :mod:`calibrate.report_data` (from the solver's typed
 record, ``result.record``), written out by :mod:`calibrate.report_html`, with the figures of
-:mod:`calibrate.report_figures` (matplotlib's Agg backend).
+:mod:`calibrate.report_figures` (SVG charts the browser draws, JPEG view drawings).
 """
 
 from __future__ import annotations

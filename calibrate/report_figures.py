@@ -1,45 +1,17 @@
-"""The report's figures, each returned as PNG bytes (matplotlib Agg, no pyplot state; the view
-drawings with OpenCV). Inputs are :class:`calibrate.report_data.ReportData` / ``ViewResidual``."""
+"""The report's figures: the charts as SVG text the browser draws (:mod:`calibrate.report_svg`,
+from the report's own data: no plotting library), the view drawings as JPEG bytes (OpenCV).
+Inputs are :class:`calibrate.report_data.ReportData` / ``ViewResidual``."""
 
 from __future__ import annotations
 
-import io
-
 import numpy as np
 from hybrid_handeye import transforms as tf
+from hybrid_handeye.calibrate.report_svg import Panel, colors, figure, span
 from hybrid_handeye.recordings.model import group_number
 
-DPI = 90
 MAGNIFY = 20.0  # error vectors in the view drawings when a view has no error to scale by
 MAX_VIEW_WIDTH = 960
-
-
-def _figure(w_in: float, h_in: float):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(w_in, h_in), dpi=DPI)
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _margins(fig, left=0.8, right=0.2, bottom=0.55, top=0.35, wspace=0.45, hspace=0.35) -> None:
-    """Fixed margins in inches (room for the tick labels, axis labels and titles): the layout
-    engines (tight_layout) draw every figure once more to measure it, half of its time."""
-    w, h = fig.get_size_inches()
-    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h, wspace=wspace,
-                        hspace=hspace)
-
-
-def _png(fig) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI)
-    return buf.getvalue()
-
-
-def _colors(names):
-    palette = ["#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22"]
-    return {n: palette[i % len(palette)] for i, n in enumerate(names)}
+LEFT, RIGHT, TOP, BOTTOM = 62, 16, 22, 44  # chart margins (px): tick labels, axis labels, titles
 
 
 def _group_bounds(data) -> list[float]:
@@ -47,54 +19,45 @@ def _group_bounds(data) -> list[float]:
     return [s - 0.5 for (s, (g, _)), (_, (g0, _)) in zip(pairs[1:], pairs[:-1]) if g != g0]
 
 
-def residuals_per_view(data) -> bytes | None:
+def residuals_per_view(data) -> str | None:
     if not data.views:
         return None
     cams = list(data.result.cameras)
-    col = _colors(cams)
-    fig = _figure(10, 3.6)
-    ax = fig.add_subplot(1, 1, 1)
+    col = colors(cams)
+    W, H = 900, 320
+    p = Panel(LEFT, TOP, W - LEFT - RIGHT, H - TOP - BOTTOM, xlim=span([v.sample for v in data.views], 0.02),
+              ylim=span([v.rms_px for v in data.views], 0.08, floor=0.0))
+    p.axes("sample", "reprojection RMS (px)", integer_x=True)
+    for x in _group_bounds(data):
+        p.vline(x)
     for name in cams:
         vs = [v for v in data.views if v.camera == name]
-        if not vs:
-            continue
-        ax.plot([v.sample for v in vs], [v.rms_px for v in vs], "o-", ms=3.5, lw=0.8, color=col[name], label=name)
-        bad = [v for v in vs if v.outlier]
-        if bad:
-            ax.plot([v.sample for v in bad], [v.rms_px for v in bad], "o", ms=10, mfc="none", mec="red", mew=1.5)
-    for x in _group_bounds(data):
-        ax.axvline(x, color="0.6", ls="--", lw=0.7)
-    ax.set_xlabel("sample")
-    ax.set_ylabel("reprojection RMS (px)")
-    ax.set_ylim(bottom=0)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8)
-    _margins(fig)
-    return _png(fig)
+        if vs:
+            p.line([v.sample for v in vs], [v.rms_px for v in vs], col[name], 0.8)
+            p.points([v.sample for v in vs], [v.rms_px for v in vs], col[name], 2.5)
+            bad = [v for v in vs if v.outlier]
+            p.points([v.sample for v in bad], [v.rms_px for v in bad], "red", 7, hollow=True)
+    p.legend([(n, col[n]) for n in cams if any(v.camera == n for v in data.views)])
+    return figure(W, H, [p])
 
 
-def residual_distribution(data) -> bytes | None:
+def residual_distribution(data) -> str | None:
     cams = [c for c in data.result.cameras if any(v.camera == c for v in data.views)]
     if not cams:
         return None
-    col = _colors(list(data.result.cameras))
-    fig = _figure(3.4 * len(cams) + 0.6, 3.4)
+    col = colors(list(data.result.cameras))
+    size, gap = 250, 80
+    panels = []
     for k, name in enumerate(cams):
-        ax = fig.add_subplot(1, len(cams), k + 1)
         vs = [v for v in data.views if v.camera == name and not v.outlier]
         d = np.concatenate([v.detected_px - v.reprojected_px for v in vs]) if vs else np.zeros((0, 2))
-        ax.plot(d[:, 0], d[:, 1], ".", ms=2, alpha=0.5, color=col[name])
         lim = max(0.5, float(np.percentile(np.abs(d), 99.5)) * 1.1) if len(d) else 1.0
-        ax.set_xlim(-lim, lim)
-        ax.set_ylim(lim, -lim)
-        ax.set_aspect("equal")
         rms = float(np.sqrt(np.mean(np.sum(d**2, axis=1)))) if len(d) else float("nan")
-        ax.set_title(f"{name}: {len(d)} corners, RMS {rms:.3f} px", fontsize=9)
-        ax.set_xlabel("du (px)")
-        ax.set_ylabel("dv (px)")
-        ax.grid(alpha=0.3)
-    _margins(fig, left=0.7, top=0.4, wspace=0.35)
-    return _png(fig)
+        p = Panel(LEFT + k * (size + gap), TOP + 6, size, size, xlim=(-lim, lim), ylim=(-lim, lim), yflip=True)
+        p.axes("du (px)", "dv (px)", title=f"{name}: {len(d)} corners, RMS {rms:.3f} px")
+        p.points(d[:, 0], d[:, 1], col[name], 1.3, opacity=0.5)
+        panels.append(p)
+    return figure(LEFT + len(cams) * (size + gap) - gap + RIGHT, TOP + 6 + size + BOTTOM, panels)
 
 
 def _nice(v: float) -> float:
@@ -170,56 +133,53 @@ def draw_view(view, size: tuple[int, int] | None) -> bytes | None:
     return buf.tobytes() if ok else None
 
 
-def pose_residuals(data) -> bytes | None:
+def pose_residuals(data) -> str | None:
     pr = data.pose_residuals
     if not pr:
         return None
-    fig = _figure(10, 4.4)
-    s = [p.sample for p in pr]
+    W, H, h = 900, 400, 140
+    s_ = [p.sample for p in pr]
+    panels = []
     for k, (vals, label) in enumerate((([p.rotation_deg for p in pr], "rotation (deg)"),
                                        ([p.translation_mm for p in pr], "translation (mm)"))):
-        ax = fig.add_subplot(2, 1, k + 1)
-        ax.plot(s, vals, "o-", ms=3, lw=0.8)
-        bad = [(p.sample, v) for p, v in zip(pr, vals) if p.outlier]
-        if bad:
-            ax.plot(*zip(*bad), "o", ms=9, mfc="none", mec="red", mew=1.5)
+        p = Panel(LEFT, TOP + k * (h + 40), W - LEFT - RIGHT, h, xlim=span(s_, 0.02), ylim=span(vals, 0.08, 0.0))
+        p.axes("sample" if k else "", label, integer_x=True)
         for x in _group_bounds(data):
-            ax.axvline(x, color="0.6", ls="--", lw=0.7)
-        ax.set_ylabel(label)
-        ax.set_ylim(bottom=0)
-        ax.grid(alpha=0.3)
-    ax.set_xlabel("sample")
-    _margins(fig, hspace=0.25)
-    return _png(fig)
+            p.vline(x)
+        p.line(s_, vals, "#1f77b4", 0.8)
+        p.points(s_, vals, "#1f77b4", 2.5)
+        bad = [(q.sample, v) for q, v in zip(pr, vals) if q.outlier]
+        p.points([b[0] for b in bad], [b[1] for b in bad], "red", 7, hollow=True)
+        panels.append(p)
+    return figure(W, H, panels)
 
 
-def groups(data) -> bytes | None:
+def groups(data) -> str | None:
     from hybrid_handeye.calibrate.report_data import group_rows
 
     rows = group_rows(data)
     if not rows:
         return None
     cams = list(data.result.cameras)
-    col = _colors(cams)
-    fig = _figure(max(5.0, 0.5 * len(rows) + 3), 3.2)
-    ax = fig.add_subplot(1, 1, 1)
-    x = np.arange(len(rows))
+    col = colors(cams)
+    W, H = max(420, 45 * len(rows) + 200), 300
     if data.views:
-        width = 0.8 / max(1, len(cams))
-        for k, c in enumerate(cams):
-            vals = [(r["per_camera"].get(c) or {}).get("rms_px") for r in rows]
-            ax.bar(x + (k - (len(cams) - 1) / 2) * width, [v if v is not None else 0 for v in vals], width,
-                   color=col[c], label=c)
-        ax.set_ylabel("reprojection RMS (px)")
-        ax.legend(fontsize=8)
+        series = {c: [(r["per_camera"].get(c) or {}).get("rms_px") or 0.0 for r in rows] for c in cams}
+        ylabel = "reprojection RMS (px)"
     else:
-        ax.bar(x, [r.get("pose_t_mm") or 0 for r in rows], 0.6)
-        ax.set_ylabel("pose residual RMS (mm)")
-    ax.set_xticks(x, [str(group_number(r["group"])) for r in rows])
-    ax.set_xlabel("group")
-    ax.grid(alpha=0.3, axis="y")
-    _margins(fig)
-    return _png(fig)
+        series = {"AXB = YC": [r.get("pose_t_mm") or 0.0 for r in rows]}
+        col = {"AXB = YC": "#1f77b4"}
+        ylabel = "pose residual RMS (mm)"
+    top = max((v for vals in series.values() for v in vals), default=1.0) or 1.0
+    p = Panel(LEFT, TOP, W - LEFT - RIGHT, H - TOP - BOTTOM, xlim=(-0.6, len(rows) - 0.4), ylim=(0.0, 1.12 * top))
+    p.axes("group", ylabel, xticks=[(k, str(group_number(r["group"]))) for k, r in enumerate(rows)])
+    width = 0.8 / max(1, len(series))
+    for j, (name, vals) in enumerate(series.items()):
+        for k, v in enumerate(vals):
+            p.bar(k + (j - (len(series) - 1) / 2) * width, width, v, col[name])
+    if data.views:
+        p.legend([(c, col[c]) for c in cams])
+    return figure(W, H, [p])
 
 
 def convergence_points(costs, round_iterations=()) -> tuple[np.ndarray, np.ndarray, list[float]]:
@@ -238,101 +198,87 @@ def convergence_points(costs, round_iterations=()) -> tuple[np.ndarray, np.ndarr
     return np.asarray(x, dtype=float), costs, starts[1:]
 
 
-def convergence(costs, round_iterations=()) -> bytes | None:
-    fig = convergence_figure(costs, round_iterations)
-    return None if fig is None else _png(fig)
-
-
-def convergence_figure(costs, round_iterations=()):
-    from matplotlib.ticker import FuncFormatter, MaxNLocator, NullFormatter
-
+def convergence(costs, round_iterations=()) -> str | None:
+    """The cost per iteration (log scale when it falls by more than 10x), each new round dashed."""
     x, costs, starts = convergence_points(costs, round_iterations)
     if len(costs) == 0:
         return None
-    fig = _figure(5.5, 3.2)
-    ax = fig.add_subplot(1, 1, 1)
-    ax.plot(x, costs, "o-", ms=3)
-    for s in starts:
-        ax.axvline(s, color="0.6", ls="--", lw=0.7)
-    if np.all(costs > 0) and costs.max() > 10 * costs.min():
-        ax.set_yscale("log")
-        ax.yaxis.set_minor_formatter(NullFormatter())  # minor labels read "2.975x10^2"
-    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.4g}"))
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    ax.set_xlabel("iteration" + (" (dashed: a new round)" if starts else ""))
-    ax.set_ylabel("cost")
-    ax.grid(alpha=0.3, which="both")
-    _margins(fig, left=0.85)
-    return fig
+    W, H = 560, 300
+    log = bool(np.all(costs > 0) and costs.max() > 10 * costs.min())
+    ylim = (float(costs.min()) / 1.15, float(costs.max()) * 1.15) if log else span(costs, 0.08)
+    p = Panel(LEFT + 10, TOP, W - LEFT - 10 - RIGHT, H - TOP - BOTTOM, xlim=span(x, 0.03), ylim=ylim, ylog=log)
+    p.axes("iteration" + (" (dashed: a new round)" if starts else ""), "cost", integer_x=True)
+    for s_ in starts:
+        p.vline(s_)
+    p.line(x, costs, "#1f77b4", 1.2)
+    p.points(x, costs, "#1f77b4", 2.2)
+    return figure(W, H, [p])
 
 
-def _axes(ax, T, length, lw=1.5, alpha=1.0):
-    o = T[:3, 3]
-    for k, c in enumerate(("r", "g", "b")):
-        e = o + length * T[:3, k]
-        ax.plot([o[0], e[0]], [o[1], e[1]], [o[2], e[2]], color=c, lw=lw, alpha=alpha)
-
-
-def rig_3d(data) -> bytes | None:
-    fig = _figure(7.5, 6.5)
-    ax = fig.add_subplot(1, 1, 1, projection="3d")
-    pts = [np.zeros(3)]
+def _rig_items(data):
+    """What the rig picture shows, in the base frame: ``[(kind, name, points (N, 3))]``."""
     L = 0.08
-    _axes(ax, np.eye(4), 2 * L, lw=2.5)
-    ax.text(0, 0, -0.04, "base", fontsize=8)
+    items = [("axes", "base", np.eye(4), 2 * L)]
     As = [A for _, (_, A) in sorted(data.samples.items())]
     if As:
-        P = np.array([A[:3, 3] for A in As])
-        ax.plot(P[:, 0], P[:, 1], P[:, 2], ".", color="0.5", ms=3)
-        step = max(1, len(As) // 12)
-        for A in As[::step]:
-            _axes(ax, A, 0.5 * L, lw=0.8, alpha=0.6)
-        pts += list(P)
-    col = _colors(list(data.result.cameras))
+        items.append(("tcp", "", np.array([A[:3, 3] for A in As]), None))
+        items += [("axes", "", A, 0.5 * L) for A in As[::max(1, len(As) // 12)]]
     for name, cam in data.result.cameras.items():
-        if cam.mount == "wrist":
+        if cam.mount == "wrist" and As:
             C = [A @ cam.T for A in As]
-            if not C:
-                continue
-            Pc = np.array([c[:3, 3] for c in C])
-            ax.plot(Pc[:, 0], Pc[:, 1], Pc[:, 2], "o", ms=3, color=col[name], label=f"{name} (wrist)")
-            for c in C:
-                e = c[:3, 3] + 0.6 * L * c[:3, 2]
-                ax.plot([c[0, 3], e[0]], [c[1, 3], e[1]], [c[2, 3], e[2]], color=col[name], lw=0.7)
-            pts += list(Pc)
-        else:
-            T = cam.T
-            _axes(ax, T, L, lw=2.0)
-            ax.plot([T[0, 3]], [T[1, 3]], [T[2, 3]], "s", ms=7, color=col[name], label=f"{name} (fixed)")
-            ax.text(T[0, 3], T[1, 3], T[2, 3] + 0.03, name, fontsize=8)
-            pts.append(T[:3, 3])
+            items.append(("wrist", name, np.array([c[:3, 3] for c in C]),
+                          np.array([c[:3, 3] + 0.6 * L * c[:3, 2] for c in C])))
+        elif cam.mount == "fixed":
+            items += [("axes", "", cam.T, L), ("fixed", name, cam.T[:3, 3][None], None)]
     if data.board_size_m is not None:
         w, h = data.board_size_m
         outline = np.array([[0, 0, 0], [w, 0, 0], [w, h, 0], [0, h, 0], [0, 0, 0]])
         boards = list(data.board_poses.items())
         if data.T_tcp_board is not None:
-            boards = [(s, A @ data.T_tcp_board) for s, A in enumerate(As[:: max(1, len(As) // 10)])]
-        for g, Tb in boards:
-            Q = tf.transform_points(Tb, outline)
-            ax.plot(Q[:, 0], Q[:, 1], Q[:, 2], "-", color="k", lw=1.0)
-            if data.T_tcp_board is None:
-                ax.text(*Q[2], f"g{group_number(g)}", fontsize=7)
-            pts += list(Q)
-    elif data.board_poses:
-        for Tb in data.board_poses.values():
-            _axes(ax, Tb, L, lw=1.0)
-            pts.append(Tb[:3, 3])
-    P = np.array(pts)
+            boards = [(None, A @ data.T_tcp_board) for A in As[:: max(1, len(As) // 10)]]
+        items += [("board", "" if g is None else f"g{group_number(g)}", tf.transform_points(Tb, outline), None)
+                  for g, Tb in boards]
+    else:
+        items += [("axes", "", Tb, L) for Tb in data.board_poses.values()]
+    return items
+
+
+def rig(data) -> str | None:
+    """The rig in the base frame seen from above (x, y) and from the side (x, z): base axes, tcp
+    positions (grey) with some tcp axes, wrist camera centres and optical axes, fixed cameras with
+    their axes, the board in each group."""
+    items = _rig_items(data)
+    pts = [np.atleast_2d(it[2])[:, :3] if it[0] != "axes" else it[2][:3, 3][None] for it in items]
+    P = np.vstack(pts)
     lo, hi = P.min(axis=0), P.max(axis=0)
     c, r = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 0.1) * 1.1
-    ax.set_xlim(c[0] - r, c[0] + r)
-    ax.set_ylim(c[1] - r, c[1] + r)
-    ax.set_zlim(c[2] - r, c[2] + r)
-    ax.set_box_aspect((1, 1, 1))
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_zlabel("z (m)")
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=8, loc="upper left")
-    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.02, top=0.98)
-    return _png(fig)
+    size, gap = 380, 90
+    col = colors(list(data.result.cameras))
+    panels = []
+    for k, (i, j, title) in enumerate(((0, 1, "from above: x, y (m)"), (0, 2, "from the side: x, z (m)"))):
+        p = Panel(LEFT + k * (size + gap), TOP + 6, size, size, xlim=(c[i] - r, c[i] + r), ylim=(c[j] - r, c[j] + r))
+        p.axes("x (m)", "y (m)" if j == 1 else "z (m)", title=title)
+        for kind, name, v, extra in items:
+            if kind == "axes":
+                for a, color in enumerate(("red", "green", "blue")):
+                    e = v[:3, 3] + extra * v[:3, a]
+                    p.line([v[i, 3], e[i]], [v[j, 3], e[j]], color, 2.0 if name else 0.8)
+                if name:
+                    p.text(v[i, 3], v[j, 3], name)
+            elif kind == "tcp":
+                p.points(v[:, i], v[:, j], "#888", 1.6)
+            elif kind == "wrist":
+                for a, b in zip(v, extra):
+                    p.line([a[i], b[i]], [a[j], b[j]], col[name], 0.7)
+                p.points(v[:, i], v[:, j], col[name], 2.4)
+            elif kind == "fixed":
+                p.squares(v[:, i], v[:, j], col[name])
+                p.text(v[0, i], v[0, j], name)
+            elif kind == "board":
+                p.line(v[:, i], v[:, j], "black", 1.0)
+                if name:
+                    p.text(v[2, i], v[2, j], name, 9)
+        if k == 0:
+            p.legend([(f"{n} ({cam.mount})", col[n]) for n, cam in data.result.cameras.items()])
+        panels.append(p)
+    return figure(LEFT + 2 * size + gap + RIGHT, TOP + 6 + size + BOTTOM, panels)

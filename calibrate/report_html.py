@@ -45,7 +45,7 @@ def render_report(data: ReportData, out: Path, export_files: list[str] | None = 
     files_dir.mkdir(parents=True, exist_ok=True)
     figures: list[tuple[str, str, str]] = []  # (section, file name, caption)
 
-    def add(section: str, name: str, draw: Callable[[], bytes | None], caption: str) -> None:
+    def add(section: str, name: str, draw: Callable[[], bytes | str | None], caption: str) -> None:
         # A figure that cannot be drawn costs the figure, not the report (calibration.yaml is
         # already written when the report is made).
         try:
@@ -54,13 +54,16 @@ def render_report(data: ReportData, out: Path, export_files: list[str] | None = 
             data.warnings.append(f"report figure {name} could not be drawn ({type(exc).__name__}: {exc}).")
             return
         if png:
-            (files_dir / name).write_bytes(png)
+            if isinstance(png, str):  # an SVG chart
+                (files_dir / name).write_text(png, encoding="utf-8")
+            else:
+                (files_dir / name).write_bytes(png)
             figures.append((section, name, caption))
 
     if data.views:
-        add("residuals", "residuals_per_view.png", lambda: figs.residuals_per_view(data),
+        add("residuals", "residuals_per_view.svg", lambda: figs.residuals_per_view(data),
             "Reprojection RMS of every view, per camera; the solver's outliers circled. Dashed lines separate groups.")
-        add("residuals", "residual_distribution.png", lambda: figs.residual_distribution(data),
+        add("residuals", "residual_distribution.svg", lambda: figs.residual_distribution(data),
             "Per-corner reprojection error (detected minus reprojected), per camera.")
         for k, v in enumerate(worst_views(data), start=1):
             add("worst", f"worst_view_{k}.jpg", lambda v=v: figs.draw_view(v, data.image_sizes.get(v.camera)),
@@ -68,21 +71,21 @@ def render_report(data: ReportData, out: Path, export_files: list[str] | None = 
                 f"{len(v.ids)} corners"
                 f"{' (outlier)' if v.outlier else ''}.")
     if data.pose_residuals:
-        add("residuals", "pose_residuals.png", lambda: figs.pose_residuals(data),
+        add("residuals", "pose_residuals.svg", lambda: figs.pose_residuals(data),
             "AXB = YC residual of every sample: rotation (deg) and translation (mm) of (A X B)^-1 (Y C).")
-    add("groups", "groups.png", lambda: figs.groups(data), "Residual per group (board pose) and camera.")
+    add("groups", "groups.svg", lambda: figs.groups(data), "Residual per group (board pose) and camera.")
     if data.convergence.costs:
         info = data.convergence.facts()
         text = "; ".join(f"{k.replace('_', ' ')}: {v:.4g}" if isinstance(v, float) else f"{k.replace('_', ' ')}: {v}"
                          for k, v in info.items())
         rounds = data.convergence.round_iterations
-        add("convergence", "convergence.png", lambda: figs.convergence(list(data.convergence.costs), rounds),
+        add("convergence", "convergence.svg", lambda: figs.convergence(list(data.convergence.costs), rounds),
             "Solver cost per iteration" + (f" ({text})." if text else ".")
             + (" Each round after the first starts again (dashed line) once outlier views were dropped or the "
                "robust loss rescaled." if len(rounds) > 1 else ""))
-    add("rig", "rig_3d.png", lambda: figs.rig_3d(data),
-        "The rig in the base frame: base axes, tcp poses (grey), wrist camera centres and optical axes, "
-        "fixed cameras, the board in each group.")
+    add("rig", "rig.svg", lambda: figs.rig(data),
+        "The rig in the base frame, from above and from the side: base axes, tcp poses (grey) and some tcp axes, "
+        "wrist camera centres and optical axes, fixed cameras, the board in each group.")
 
     md = _markdown(data, figures, export_files or [])
     (out / "report.md").write_text(md, encoding="utf-8")
@@ -295,7 +298,7 @@ def _md_table(header: list[str], rows: list[list[str]]) -> str:
 
 
 FIGURE_SECTIONS = [("residuals", "Residuals"), ("worst", "Worst views"), ("groups", "Groups"),
-                   ("convergence", "Convergence"), ("rig", "The rig in 3D")]
+                   ("convergence", "Convergence"), ("rig", "The rig")]
 INTROS = {"worst": "Each camera's views with the largest reprojection RMS. Green circles: detected corners; red "
                    "crosses: the corners reprojected through the result; red lines: the error, magnified by the "
                    "factor in the image's label (the bar at the top right is drawn as long as the error it names)."}
@@ -413,12 +416,16 @@ def _html_table(header: list[str], rows: list[list[str]]) -> str:
 _CSS = """body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1200px;color:#222}
 table{border-collapse:collapse;margin:1em 0;font-size:.9em}th,td{border:1px solid #ccc;padding:.3em .6em;
 text-align:right}th{background:#f2f2f2}td:first-child,th:first-child{text-align:left}
-figure{margin:1em 0}figure img{max-width:100%;border:1px solid #ddd}figcaption{font-size:.85em;color:#555}
+figure{margin:1em 0}figure img,figure svg{max-width:100%;height:auto;border:1px solid #ddd}
+figcaption{font-size:.85em;color:#555}
 .warn li{color:#8a4b00}dl{display:grid;grid-template-columns:max-content auto;gap:.2em 1em}dt{font-weight:600}"""
 
 
 def _html(data: ReportData, figures, files_dir: Path, export_files) -> str:
     def fig_html(name: str, caption: str) -> str:
+        if name.endswith(".svg"):  # drawn by the browser, inline
+            return (f"<figure>{(files_dir / name).read_text(encoding='utf-8')}"
+                    f"<figcaption>{html.escape(caption)}</figcaption></figure>")
         b64 = base64.b64encode((files_dir / name).read_bytes()).decode("ascii")
         mime = "image/jpeg" if name.endswith(".jpg") else "image/png"
         return (f"<figure><img alt='{html.escape(name, quote=True)}' src='data:{mime};base64,{b64}'>"

@@ -20,7 +20,6 @@ from hybrid_handeye.recordings.rig import BoardSpec, CameraIntrinsics, CameraSpe
 SPEC = BoardSpec(type="charuco", squares=(7, 5), square_length_m=0.04, marker_length_m=0.03)
 INTR = CameraIntrinsics(size=(640, 480), K=np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]]),
                         dist=np.array([-0.05, 0.01, 0, 0, 0]))
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 # A dataset with the interface calibrate.dataset.Dataset has (the report duck-types it).
@@ -111,13 +110,17 @@ def _result(truth, boards=None, outliers=(), perturb=0.0, rng=None):
                              record=record)
 
 
-def _pngs_ok(folder):
-    files = sorted(folder.glob("*.png"))
+def _svgs_ok(folder):
+    """Every chart is a well-formed SVG document of a readable size that draws something."""
+    import xml.etree.ElementTree as ET
+
+    files = sorted(folder.glob("*.svg"))
     for f in files:
-        data = f.read_bytes()
-        assert data[:8] == PNG_MAGIC
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-        assert img is not None and img.shape[0] > 50 and img.shape[1] > 50
+        root = ET.fromstring(f.read_text(encoding="utf-8"))
+        assert root.tag == "{http://www.w3.org/2000/svg}svg"
+        assert float(root.get("width")) > 200 and float(root.get("height")) > 200
+        drawn = [e for e in root.iter() if e.tag.split("}")[1] in ("polyline", "circle", "rect", "line")]
+        assert len(drawn) > 5, f.name
     return {f.name for f in files}
 
 
@@ -135,17 +138,17 @@ def test_image_level_report_sections_figures_and_numbers(tmp_path):
     res = _result(truth, boards, outliers=[("wrist", 5)])
     path = report.write_report(res, ds, tmp_path, truth=truth)
     assert path == tmp_path / "report.html"
-    names = _pngs_ok(tmp_path / report_html.REPORT_FILES)
-    assert {"residuals_per_view.png", "residual_distribution.png", "groups.png", "convergence.png",
-            "rig_3d.png"} <= names
+    names = _svgs_ok(tmp_path / report_html.REPORT_FILES)
+    assert {"residuals_per_view.svg", "residual_distribution.svg", "groups.svg", "convergence.svg",
+            "rig.svg"} <= names
     views = _jpgs_ok(tmp_path / report_html.REPORT_FILES)
     assert views == {f"worst_view_{k}.jpg" for k in range(1, 5)}
     page = path.read_text()
     for sec in ("cameras", "truth", "warnings", "outliers", "residuals", "worst", "groups", "convergence", "rig",
                 "files"):
         assert f"id='{sec}'" in page
-    # self-contained: every figure embedded
-    assert page.count("data:image/png;base64,") == len(names)
+    # self-contained: every figure embedded (the charts inline, drawn by the browser)
+    assert page.count("<svg xmlns=") == len(names)
     assert page.count("data:image/jpeg;base64,") == len(views)
     md = (tmp_path / "report.md").read_text()
     for f in names | views:
@@ -267,8 +270,8 @@ def test_pose_level_report(tmp_path):
                        T_base_board=np.eye(4)[None], group_labels=np.array([1]))
     res = to_result(sol)
     path = report.write_pose_report(res, data, tmp_path, truth={"wrist": X, "fixed": Y}, source="poses.csv")
-    names = _pngs_ok(tmp_path / report_html.REPORT_FILES)
-    assert {"pose_residuals.png", "groups.png", "rig_3d.png", "convergence.png"} <= names
+    names = _svgs_ok(tmp_path / report_html.REPORT_FILES)
+    assert {"pose_residuals.svg", "groups.svg", "rig.svg", "convergence.svg"} <= names
     assert not list((tmp_path / report_html.REPORT_FILES).glob("worst_view*"))
     rd = report_data.report_data_from_poses(res, data)
     t = np.array([p.translation_mm for p in rd.pose_residuals])
@@ -303,12 +306,12 @@ def test_a_failing_figure_costs_the_figure_not_the_report(tmp_path, monkeypatch)
     def broken(data):
         raise ValueError("no 3D today")
 
-    monkeypatch.setattr(report_figures, "rig_3d", broken)
+    monkeypatch.setattr(report_figures, "rig", broken)
     ds, truth, boards = _scene(bad=())
     ds.image_loader = lambda v: (_ for _ in ()).throw(OSError("image gone"))  # unreadable stored images
     path = report.write_report(_result(truth, boards), ds, tmp_path, exports=False)
     md = (tmp_path / "report.md").read_text()
-    assert "report figure rig_3d.png could not be drawn (ValueError: no 3D today)" in md
+    assert "report figure rig.svg could not be drawn (ValueError: no 3D today)" in md
     assert "id='rig'" not in path.read_text()
     assert (tmp_path / report_html.REPORT_FILES / "worst_view_1.jpg").exists()  # drawn on a blank canvas
 
@@ -370,13 +373,19 @@ def test_convergence_points_end_at_the_iteration_count_and_ticks_are_plain():
     costs = [300.0, 298.0, 297.6, 297.5, 297.7, 297.55, 297.5]  # two rounds: 3 and 2 accepted steps
     x, c, starts = figs.convergence_points(costs, (3, 2))
     assert list(x) == [0, 1, 2, 3, 3, 4, 5] and starts == [3.0] and len(c) == 7
-    fig = figs.convergence_figure(costs, (3, 2))
-    fig.canvas.draw()
-    ax = fig.axes[0]
-    labels = [t.get_text() for t in ax.get_yticklabels(which="both") + ax.get_xticklabels()]
-    assert labels and not any("times" in t or "^" in t or "\u00d7" in t for t in labels), labels
-    assert all(float(t.replace("\u2212", "-")).is_integer() for t in
-               (t.get_text() for t in ax.get_xticklabels()) if t)
+    import xml.etree.ElementTree as ET
+
+    svg = ET.fromstring(figs.convergence(costs, (3, 2)))
+    texts = [t.text for t in svg.iter("{http://www.w3.org/2000/svg}text")]
+    numbers = [t for t in texts if t and t.replace(".", "").replace("-", "").isdigit()]
+    assert numbers and not any("e+" in t or "^" in t or "\u00d7" in t for t in texts), texts  # plain numbers
+    # the iteration axis (labels below the axes: larger y) ticks at integers only
+    ys = {float(t.get("y")) for t in svg.iter("{http://www.w3.org/2000/svg}text")}
+    bottom = [t.text for t in svg.iter("{http://www.w3.org/2000/svg}text")
+              if float(t.get("y")) == max(y for y in ys if y < max(ys))]
+    assert bottom and all(float(t).is_integer() for t in bottom), bottom
+    dashed = [e for e in svg.iter("{http://www.w3.org/2000/svg}line") if e.get("stroke-dasharray")]
+    assert len(dashed) == 1  # the second round's start
     # a record whose rounds do not add up falls back to one point per cost
     assert list(figs.convergence_points(costs, (9,))[0]) == list(range(7))
 
