@@ -3,11 +3,14 @@
 
 - :func:`report_data_from_dataset` ``(result, dataset, truth=None)``: image level. ``dataset`` is
   a :class:`calibrate.dataset.Dataset` (board, cameras with intrinsics, views with corner ids
-  and pixels, samples with T_base_tcp, an optional image loader). Every view is reprojected
-  through the result: the board pose per group (or, board on the tool, T_tcp_board) is the
-  record's; a result without a record (read back from calibration.yaml) gets them estimated
-  here from the views (PnP, averaged). Refined intrinsics (``CameraResult.intrinsics``) replace
-  the dataset's. The record's flagged views are the outliers; its convergence the cost curve.
+  and pixels, samples with T_base_tcp, an optional image loader). Every per-view and per-camera
+  figure is the solver's own: the bundle's reprojection of each view it used (its poses, the
+  arm's estimated poses and kinematic corrections, its camera model; ``ViewStat.reprojected_px``
+  of the record), its flagged views the outliers, its convergence the cost curve. Nothing here
+  re-estimates a pose for such a result. A pose-level result reprojects through its cameras and
+  board poses with the bundle's camera model; one without board poses (read back from
+  calibration.yaml) gets them from each view's pose by :func:`calibrate.detect.estimate_pose`,
+  averaged. Refined intrinsics (``CameraResult.intrinsics``) replace the dataset's.
 - :func:`report_data_from_poses` ``(result, data, truth=None)``: pose level (a
   :class:`calibrate.posedata.PoseData`, no pixels): the AXB = YC residual of every sample.
 
