@@ -5,7 +5,9 @@ solver's typed record and the per-camera figures calibration.yaml holds); the ve
 worst of them. The rules (docs/CALIBRATE.md, "The verdict"):
 
 - **coverage**: board poses (groups) the solve used and each camera's views. Fewer than
-  :data:`MIN_GROUPS` groups or a camera with fewer than :data:`MIN_VIEWS` views: care; a camera
+  :data:`MIN_GROUPS` groups where a fixed camera sees a static board (a wrist camera, or a board
+  on the tool, gets a new viewpoint from every arm pose), or a camera with fewer than
+  :data:`MIN_VIEWS` views: care; a camera
   of the rig that was not calibrated, or fewer than :data:`MIN_SAMPLES` samples: do not use.
 - **agreement** of the model's 1-sigma and the jackknife's (the solve's disagreement warning's
   test: beyond :data:`calibrate.bundle.empirical.DISAGREE` either way): care. No 1-sigma at all
@@ -84,15 +86,21 @@ def _coverage(result, cameras) -> Check:
     missing = [n for n in (cameras or ()) if n not in result.cameras]
     per_cam = {n: sum(v.camera == n for v in kept) for n in result.cameras} if views else {}
     few = [f"{n} ({k})" for n, k in per_cam.items() if k < MIN_VIEWS]
-    text = f"{result.samples_used} samples" + (f" in {len(groups)} board poses" if groups else "")
+    # board poses matter where a fixed camera sees a static board (each group is one view of it);
+    # a wrist camera (or a board on the tool) gets a new viewpoint from every arm pose
+    static_fixed = any(c.mount == "fixed" for c in result.cameras.values()) and (
+        result.record is None or result.record.T_tcp_board is None)
+    n_g = len(groups)
+    text = f"{result.samples_used} samples" + (f" in {n_g} board pose{'' if n_g == 1 else 's'}" if groups else "")
     if per_cam:
         text += ", views used per camera " + ", ".join(f"{n} {k}" for n, k in per_cam.items())
     if missing or result.samples_used < MIN_SAMPLES:
         why = (f"camera {', '.join(missing)} not calibrated" if missing else
                f"fewer than {MIN_SAMPLES} samples")
         return Check("coverage", 2, f"{text}: {why}")
-    if (groups and len(groups) < MIN_GROUPS) or few:
-        why = (f"fewer than {MIN_GROUPS} board poses" if groups and len(groups) < MIN_GROUPS else
+    if (static_fixed and groups and n_g < MIN_GROUPS) or few:
+        why = (f"fewer than {MIN_GROUPS} board poses for a fixed camera" if static_fixed and groups and n_g < MIN_GROUPS
+               else
                f"fewer than {MIN_VIEWS} views for {', '.join(few)}")
         return Check("coverage", 1, f"{text}: {why}; record more for a trustworthy 1-sigma")
     return Check("coverage", 0, text)

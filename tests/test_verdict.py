@@ -54,6 +54,14 @@ def test_few_board_poses_or_views_say_care_too_few_samples_do_not_use(groups, pe
         assert v.reasons()[0].startswith("coverage:")
 
 
+def test_one_board_pose_is_enough_for_a_wrist_camera_alone():
+    """Eye-in-hand with a static board (the shipped real UR5 set): one board pose, every arm pose a
+    new view; board poses only count where a fixed camera sees the board."""
+    v = verdict.judge(_result(groups=1, per_group=20, cameras=("wrist",)), cameras=["wrist"])
+    assert v.answer == verdict.USE, v.reasons()
+    assert "in 1 board pose," in v.reasons()[0]
+
+
 def test_a_camera_left_uncalibrated_says_do_not_use():
     v = verdict.judge(_result(cameras=("wrist",)), cameras=["wrist", "fixed"])
     assert v.answer == verdict.REJECT and "fixed not calibrated" in v.reasons()[0]
