@@ -85,6 +85,7 @@ def run(args) -> int:
     from hybrid_handeye.calibrate.errors import CalibrationInputError
     from hybrid_handeye.calibrate.result import load_initial_guess, write_calibration_yaml
     from hybrid_handeye.calibrate.solve_options import SolveOptions
+    from hybrid_handeye.recordings.calibration_file import CALIBRATION_FILE
 
     path = Path(args.input)
     out_dir = Path(args.out)
@@ -101,6 +102,9 @@ def run(args) -> int:
 
         refuse_image_options(args, path)
         result, data = _calibrate_pose_table(path, args.method, options, guess, args.initial_guess)
+        from hybrid_handeye.calibrate.report import prepare_poses
+
+        prepare_poses(result, data, source=str(path))  # the derived warnings and the verdict, before writing
         try:
             with staged_output(out_dir) as stage:  # swapped in whole: never mixed with an older result
                 write_calibration_yaml(result, stage)
@@ -108,7 +112,7 @@ def run(args) -> int:
                     report = out_dir / "report.html"
         except OSError as exc:
             raise _out_error(out_dir, exc) from None
-        written = out_dir / "calibration.yaml"
+        written = out_dir / CALIBRATION_FILE
     elif suffix == ".mcap" or path.is_dir():
         from hybrid_handeye.calibrate import pipeline
         from hybrid_handeye.calibrate.progress import Progress
@@ -119,7 +123,7 @@ def run(args) -> int:
                                              progress=progress)
         finally:
             progress.finish()
-        written = out_dir / "calibration.yaml"
+        written = out_dir / CALIBRATION_FILE
         if (out_dir / "report.html").exists() and options.report:
             report = out_dir / "report.html"
     else:
@@ -156,11 +160,12 @@ def check_output_dir(out_dir: Path) -> None:
     import os
 
     from hybrid_handeye.calibrate.errors import CalibrationInputError
+    from hybrid_handeye.recordings.calibration_file import CALIBRATION_FILE
 
     if out_dir.exists() and not out_dir.is_dir():
         raise CalibrationInputError(f"--out {out_dir} is an existing file, not a folder. Give a folder for "
                                     "calibration.yaml and the report (it is created if missing).")
-    target = out_dir / "calibration.yaml"
+    target = out_dir / CALIBRATION_FILE
     if target.is_dir():
         raise CalibrationInputError(f"--out {out_dir}: {target} is a folder, so the result cannot be written "
                                     "there. Remove or rename it, or give another --out folder.")
@@ -246,12 +251,37 @@ def _write_pose_report(result, data, out_dir: Path, path: Path, frames) -> Path 
         return None
 
 
+def verdict_lines(result) -> list[str]:
+    """The terminal's opening: the verdict and its reasons (calibration.yaml's ``verdict``)."""
+    from hybrid_handeye.calibrate.verdict import judge
+
+    v = result.extra.get("verdict") or judge(result).to_dict()
+    return [f"verdict: {v['answer'].upper()}"] + [f"  {r}" for r in v["reasons"]]
+
+
+def deploy_line(result, written: Path) -> str:
+    """Which transform to deploy and where it went."""
+    from hybrid_handeye.calibrate.export import EXPORT_FILES
+
+    names = ", ".join(f"T_{c.parent}_{n}" for n, c in result.cameras.items())
+    exports = [n for n in EXPORT_FILES if (written.parent / n).exists()]
+    line = f"deploy: each camera's matrix ({names}) in {written}" + (
+        f", the same in {', '.join(exports)} beside it" if exports else "")
+    if any(c.T_physical is not None for c in result.cameras.values()):
+        line += ("; they go with the TCP poses the controller reports (the physical transforms beside them need "
+                 "the arm's kinematic corrections applied: docs/CALIBRATE.md)")
+    return line
+
+
 def summary(result, written: Path) -> str:
     """A few labelled lines: each camera's pose (mm, degrees) and 1-sigma, residuals, warnings."""
     import numpy as np
     from hybrid_handeye import transforms as tf
+    from hybrid_handeye.calibrate.result import inflation_text
 
-    lines = [f"calibration ({result.method}, {result.samples_used} samples) -> {written}"]
+    lines = verdict_lines(result)
+    lines.append(f"calibration ({result.method}, {result.samples_used} samples) -> {written}")
+    lines.append(deploy_line(result, written))
     for name, c in result.cameras.items():
         T = np.asarray(c.T)
         t = T[:3, 3] * 1e3
@@ -268,6 +298,9 @@ def summary(result, written: Path) -> str:
                 line += f"; robot kinematics' share {kin['translation_mm']:.3f} mm, {kin['rotation_deg']:.4f} deg"
             if emp:
                 line += f"; empirical {emp['translation_mm']:.3f} mm, {emp['rotation_deg']:.4f} deg"
+            inflated = inflation_text({q: f["factor"] for q, f in (c.extra.get("sigma_inflation") or {}).items()})
+            if inflated:
+                line += f"; inflated: {inflated}"
             line += ")"
         lines.append(line)
     noise = result.extra.get("noise") or {}

@@ -30,6 +30,7 @@ def calibrate_path(input_path, out_dir, method: str = "auto", initial_guess=None
     """
     from hybrid_handeye.calibrate.dataset import load_dataset
     from hybrid_handeye.calibrate.output import staged_output
+    from hybrid_handeye.calibrate.report import prepare
     from hybrid_handeye.calibrate.result import write_calibration_yaml
     from hybrid_handeye.calibrate.solve_options import SolveOptions
 
@@ -55,6 +56,7 @@ def calibrate_path(input_path, out_dir, method: str = "auto", initial_guess=None
         mount = opts.bundle.board_mount if method == "auto" else "static"
         result.extra["validation"] = predict_held_out(full, split, result, mount).to_dict()
     result.warnings = list(dataset.warnings) + list(result.warnings)
+    data = prepare(result, dataset)  # the derived warnings and the verdict, before anything is written
     with staged_output(out_dir) as stage:  # swapped in whole: never mixed with an older result
         write_calibration_yaml(result, stage)
         if opts.report:
@@ -62,7 +64,7 @@ def calibrate_path(input_path, out_dir, method: str = "auto", initial_guess=None
 
             if progress is not None:
                 progress.line("writing the report")
-            write_report(result, dataset, stage, frames=opts.frames)
+            write_report(result, dataset, stage, frames=opts.frames, data=data)
     return result
 
 
@@ -92,6 +94,7 @@ def solve_image_level(dataset, initial_guess=None, options=None, progress=None):
     """The bundle adjustment of every camera (``options``: a calibrate.bundle.BundleOptions, None:
     its defaults); ``initial_guess`` ``(X0, Y0)`` seeds the first wrist and fixed camera."""
     from hybrid_handeye.calibrate.bundle import BundleOptions, bundle_adjust
+    from hybrid_handeye.calibrate.result import deploy_with_reported_poses
 
     opts = options or BundleOptions()
     initial = {}
@@ -106,6 +109,7 @@ def solve_image_level(dataset, initial_guess=None, options=None, progress=None):
     out = res.to_calibration_result(dataset, method="auto")
     out.extra = {"solver": IMAGE_SOLVER, **out.extra}
     out.record = bundle_record(res, dataset)
+    deploy_with_reported_poses(out)  # matrix: the transforms that go with the controller's reported poses
     return out
 
 
@@ -113,9 +117,12 @@ def bundle_record(res, dataset):
     """The report's typed view (calibrate.solve_record) of a calibrate.bundle.BundleResult."""
     from hybrid_handeye.calibrate.solve_record import Convergence, SolveRecord, ViewStat
 
+    proj = res.view_reprojected
     views = tuple(ViewStat(camera=v.camera, sample=int(v.sample), group=int(v.group), corners=int(v.count),
-                           rms_px=float(rms) if np.isfinite(rms) else None, outlier=bool(flag))
-                  for v, rms, flag in zip(dataset.views, res.view_rms, res.view_flagged))
+                           rms_px=float(rms) if np.isfinite(rms) else None, outlier=bool(flag),
+                           corner_index=proj[i][0] if i in proj else None,
+                           reprojected_px=proj[i][1] if i in proj else None)
+                  for i, (v, rms, flag) in enumerate(zip(dataset.views, res.view_rms, res.view_flagged)))
     c = res.convergence or {}
 
     def num(key, kind=float):

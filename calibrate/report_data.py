@@ -3,11 +3,14 @@
 
 - :func:`report_data_from_dataset` ``(result, dataset, truth=None)``: image level. ``dataset`` is
   a :class:`calibrate.dataset.Dataset` (board, cameras with intrinsics, views with corner ids
-  and pixels, samples with T_base_tcp, an optional image loader). Every view is reprojected
-  through the result: the board pose per group (or, board on the tool, T_tcp_board) is the
-  record's; a result without a record (read back from calibration.yaml) gets them estimated
-  here from the views (PnP, averaged). Refined intrinsics (``CameraResult.intrinsics``) replace
-  the dataset's. The record's flagged views are the outliers; its convergence the cost curve.
+  and pixels, samples with T_base_tcp, an optional image loader). Every per-view and per-camera
+  figure is the solver's own: the bundle's reprojection of each view it used (its poses, the
+  arm's estimated poses and kinematic corrections, its camera model; ``ViewStat.reprojected_px``
+  of the record), its flagged views the outliers, its convergence the cost curve. Nothing here
+  re-estimates a pose for such a result. A pose-level result reprojects through its cameras and
+  board poses with the bundle's camera model; one without board poses (read back from
+  calibration.yaml) gets them from each view's pose by :func:`calibrate.detect.estimate_pose`,
+  averaged. Refined intrinsics (``CameraResult.intrinsics``) replace the dataset's.
 - :func:`report_data_from_poses` ``(result, data, truth=None)``: pose level (a
   :class:`calibrate.posedata.PoseData`, no pixels): the AXB = YC residual of every sample.
 
@@ -24,10 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from hybrid_handeye import transforms as tf
-from hybrid_handeye.calibrate.result import CalibrationResult
+from hybrid_handeye.calibrate.result import CalibrationResult, inflation_text
 from hybrid_handeye.calibrate.solve_record import Convergence, SolveRecord
-
-HIGH_RMS_PX = 1.0  # a view above this reprojection RMS is listed in the warnings
 
 
 # ---------------------------------------------------------------- the data a report shows ---------------
@@ -118,26 +119,25 @@ def _intrinsics(result: CalibrationResult, dataset, name: str) -> tuple[np.ndarr
     return np.asarray(base.K, float), np.asarray(base.dist, float).ravel(), tuple(base.size)
 
 
-def _estimate_board_poses(result, dataset, cams, intr, obj) -> tuple[dict[int, np.ndarray], np.ndarray | None]:
-    """T_base_board per group (static board) or T_tcp_board (board on the tool) from PnP views."""
-    import cv2
+def _estimate_board_poses(dataset, cams, intr) -> tuple[dict[int, np.ndarray], np.ndarray | None]:
+    """T_base_board per group (static board) or T_tcp_board (board on the tool) from each view's
+    board pose by the project's pose estimator (:func:`calibrate.detect.estimate_pose`), averaged:
+    only for a result whose solver gave no board poses (one read back from calibration.yaml)."""
+    from hybrid_handeye.calibrate.detect import estimate_pose
+    from hybrid_handeye.recordings.model import Detection
 
     per_group: dict[int, list[np.ndarray]] = {}
     on_tool: list[np.ndarray] = []
     wrist_present = any(c.mount == "wrist" for c in cams.values())
     for v in dataset.views:
-        if v.camera not in cams or len(v.corner_ids) < 4:
+        if v.camera not in cams:
             continue
         K, dist, _ = intr[v.camera]
-        ok, rvec, tvec = cv2.solvePnP(obj[v.corner_ids].astype(np.float64), v.corners_px.astype(np.float64), K, dist)
-        if not ok:
+        est = estimate_pose(Detection(corner_ids=v.corner_ids, corners_px=v.corners_px), dataset.board, K, dist)
+        if est is None:
             continue
-        T_cam_board = tf.make_T(cv2.Rodrigues(rvec)[0], tvec.ravel())
         cam = cams[v.camera]
-        if cam.mount == "wrist":
-            T_base_board = v.T_base_tcp @ cam.T @ T_cam_board
-        else:
-            T_base_board = cam.T @ T_cam_board
+        T_base_board = (v.T_base_tcp @ cam.T if cam.mount == "wrist" else cam.T) @ est[0]
         if wrist_present:
             per_group.setdefault(int(v.group), []).append(T_base_board)
         else:
@@ -152,24 +152,38 @@ def _estimate_board_poses(result, dataset, cams, intr, obj) -> tuple[dict[int, n
     return {g: mean(Ts) for g, Ts in per_group.items()}, None
 
 
-def report_data_from_dataset(result: CalibrationResult, dataset, truth=None) -> ReportData:
-    """Reproject every view of ``dataset`` through ``result`` (see the module docstring)."""
-    import cv2
-    from hybrid_handeye.calibrate.board import object_points
+def _loader(dataset, v):
+    return (lambda view=v: dataset.load_image(view)) if getattr(dataset, "image_loader", None) else None
 
-    record = result.record or SolveRecord(solver="")
+
+def _solver_views(record: SolveRecord, dataset) -> list[ViewResidual] | None:
+    """The views as the solver reprojected them (the bundle's own poses, camera model and
+    residuals), or None when the record holds no reprojection of this dataset's views."""
+    if len(record.views) != len(dataset.views) or not any(s.reprojected_px is not None for s in record.views):
+        return None
+    out = []
+    for v, s in zip(dataset.views, record.views):
+        if s.reprojected_px is None:
+            continue
+        sel = np.asarray(s.corner_index, dtype=int)
+        out.append(ViewResidual(
+            camera=v.camera, sample=int(v.sample), group=int(v.group), ids=np.asarray(v.corner_ids, dtype=int)[sel],
+            detected_px=np.asarray(v.corners_px, dtype=float).reshape(-1, 2)[sel],
+            reprojected_px=np.asarray(s.reprojected_px, dtype=float), outlier=s.outlier,
+            load_image=_loader(dataset, v), detector=str(getattr(v, "detector", "") or "")))
+    return out
+
+
+def _reprojected_views(dataset, cams, intr, board_poses, T_tcp_board, outliers) -> tuple[list[ViewResidual], int]:
+    """Every view reprojected through a pose-level result (its cameras and board poses) with the
+    solve's camera model; ``(views, how many had no board pose)``."""
+    from hybrid_handeye.calibrate.board import object_points
+    from hybrid_handeye.calibrate.bundle.camera import project_points
+
     ids_all, P = object_points(dataset.board)
     obj = np.zeros((int(ids_all.max()) + 1, 3))
     obj[ids_all] = P
-    cams = {n: c for n, c in result.cameras.items() if n in dataset.cameras}
-    intr = {n: _intrinsics(result, dataset, n) for n in cams}
-    board_poses, T_tcp_board = dict(record.board_poses), record.T_tcp_board
-    warnings: list[str] = []
-    if not board_poses and T_tcp_board is None:
-        board_poses, T_tcp_board = _estimate_board_poses(result, dataset, cams, intr, obj)
-    outliers = record.outlier_views()
-    views: list[ViewResidual] = []
-    skipped = 0
+    views, skipped = [], 0
     for v in dataset.views:
         cam = cams.get(v.camera)
         if cam is None:
@@ -182,21 +196,31 @@ def report_data_from_dataset(result: CalibrationResult, dataset, truth=None) -> 
             skipped += 1
             continue
         T_base_cam = v.T_base_tcp @ cam.T if cam.mount == "wrist" else cam.T
-        T_cam_board = tf.inv_T(T_base_cam) @ T_base_board
         K, dist, _ = intr[v.camera]
         ids = np.asarray(v.corner_ids, dtype=int)
-        pts = obj[ids]
-        rvec = cv2.Rodrigues(T_cam_board[:3, :3])[0]
-        proj, _ = cv2.projectPoints(pts.astype(np.float64), rvec, T_cam_board[:3, 3].astype(np.float64), K, dist)
         views.append(ViewResidual(
             camera=v.camera, sample=int(v.sample), group=int(v.group), ids=ids,
-            detected_px=np.asarray(v.corners_px, dtype=float).reshape(-1, 2), reprojected_px=proj.reshape(-1, 2),
-            outlier=(v.camera, int(v.sample)) in outliers,
-            load_image=(lambda view=v: dataset.load_image(view)) if getattr(dataset, "image_loader", None) else None,
-            detector=str(getattr(v, "detector", "") or ""),
-        ))
-    if skipped:
-        warnings.append(f"{skipped} views are in groups without a board pose and are not reprojected.")
+            detected_px=np.asarray(v.corners_px, dtype=float).reshape(-1, 2),
+            reprojected_px=project_points(tf.inv_T(T_base_cam) @ T_base_board, obj[ids], K, dist),
+            outlier=(v.camera, int(v.sample)) in outliers, load_image=_loader(dataset, v),
+            detector=str(getattr(v, "detector", "") or "")))
+    return views, skipped
+
+
+def report_data_from_dataset(result: CalibrationResult, dataset, truth=None) -> ReportData:
+    """Every view of ``dataset`` as the result has it (see the module docstring)."""
+    record = result.record or SolveRecord(solver="")
+    cams = {n: c for n, c in result.cameras.items() if n in dataset.cameras}
+    intr = {n: _intrinsics(result, dataset, n) for n in cams}
+    board_poses, T_tcp_board = dict(record.board_poses), record.T_tcp_board
+    warnings: list[str] = []
+    views = _solver_views(record, dataset)
+    if views is None:
+        if not board_poses and T_tcp_board is None:
+            board_poses, T_tcp_board = _estimate_board_poses(dataset, cams, intr)
+        views, skipped = _reprojected_views(dataset, cams, intr, board_poses, T_tcp_board, record.outlier_views())
+        if skipped:
+            warnings.append(f"{skipped} views are in groups without a board pose and are not reprojected.")
     spec = dataset.board
     return ReportData(
         result=result, source=str(getattr(dataset, "source", "")), views=views, samples=dict(dataset.samples),
@@ -205,8 +229,7 @@ def report_data_from_dataset(result: CalibrationResult, dataset, truth=None) -> 
         image_sizes={n: intr[n][2] for n in intr}, convergence=record.convergence,
         intrinsics={n: (*intr[n], bool(cams[n].intrinsics), (cams[n].intrinsics or {}).get("sigma")) for n in intr},
         truth=normalize_truth(truth) if truth is not None else _rig_truth(dataset),
-        not_seen=dict(getattr(dataset, "not_seen", {}) or {}),
-        warnings=list(getattr(dataset, "warnings", []) or []) + warnings, board_text=_board_text(spec),
+        not_seen=dict(getattr(dataset, "not_seen", {}) or {}), warnings=warnings, board_text=_board_text(spec),
         primary_detector=str(getattr(dataset, "primary_detector", "") or ""),
         noise=dict(result.extra.get("noise") or {}),
         kinematics=dict(result.extra.get("robot_kinematics") or {}),
@@ -281,7 +304,7 @@ def camera_rows(data: ReportData) -> list[dict]:
             "not_seen": data.not_seen.get(name),
         }
         if name in data.truth:
-            row["err_rot_deg"], err_t = tf.pose_error(T, data.truth[name])
+            row["err_rot_deg"], err_t = tf.pose_error(cam.T_mount, data.truth[name])  # the truth is the mount
             row["err_rot_deg"] = float(np.degrees(row["err_rot_deg"]))
             row["err_t_mm"] = err_t * 1e3
         rows.append(row)
@@ -290,23 +313,27 @@ def camera_rows(data: ReportData) -> list[dict]:
 
 def uncertainty_rows(data: ReportData) -> list[dict]:
     """Per camera with an empirical 1-sigma (calibration.yaml's ``sigma_empirical``): the model's
-    and the jackknife's 1-sigma side by side, their ratios (empirical / model) and whether they
-    disagree by more than the solve's warning threshold."""
+    1-sigma the jackknife is compared with (``sigma_empirical.model_seen``, the part of the model a
+    jackknife can see; the whole model's where the solve gave no such part), the jackknife's, their
+    ratios (empirical / model), whether they disagree beyond the solve's threshold (the test of
+    its disagreement warning) and the reported 1-sigma with its inflation factors
+    (``sigma_inflation.<quantity>.factor``, 1: not inflated)."""
     from hybrid_handeye.calibrate.bundle.empirical import DISAGREE
 
     rows = []
     for name, cam in data.result.cameras.items():
-        emp = (cam.extra or {}).get("sigma_empirical")
+        extra = cam.extra or {}
+        emp = extra.get("sigma_empirical")
         if not emp:
             continue
-        # the model's own 1-sigma: ``sigma_model`` when the reported one was inflated to the jackknife's
-        model = (cam.extra or {}).get("sigma_model") or {"translation_mm": cam.sigma_translation_mm,
-                                                          "rotation_deg": cam.sigma_rotation_deg}
+        model = emp.get("model_seen") or extra.get("sigma_model") or {
+            "translation_mm": cam.sigma_translation_mm, "rotation_deg": cam.sigma_rotation_deg}
+        inflation = {q: float(f.get("factor", 1.0)) for q, f in (extra.get("sigma_inflation") or {}).items()}
         row = {"camera": name, "model_t_mm": model["translation_mm"], "model_rot_deg": model["rotation_deg"],
                "emp_t_mm": float(emp["translation_mm"]), "emp_rot_deg": float(emp["rotation_deg"]),
                "units": int(emp["units"]), "by": str(emp["by"]),
                "reported_t_mm": cam.sigma_translation_mm, "reported_rot_deg": cam.sigma_rotation_deg,
-               "inflated": bool((cam.extra or {}).get("sigma_inflation"))}
+               "inflation": inflation, "inflated": inflation_text(inflation)}
         row["ratio_t"] = row["emp_t_mm"] / row["model_t_mm"] if row["model_t_mm"] else None
         row["ratio_rot"] = row["emp_rot_deg"] / row["model_rot_deg"] if row["model_rot_deg"] else None
         ratios = [r for r in (row["ratio_t"], row["ratio_rot"]) if r is not None]
@@ -353,17 +380,13 @@ def group_rows(data: ReportData) -> list[dict]:
 
 
 def derived_warnings(data: ReportData) -> list[str]:
-    out = list(data.result.warnings) + list(data.warnings)
-    high = [v for v in data.views if not v.outlier and v.rms_px > HIGH_RMS_PX]
-    if high:
-        names = ", ".join(f"{v.camera}:{v.sample}" for v in sorted(high, key=lambda v: -v.rms_px)[:8])
-        out.append(f"{len(high)} views kept in the solve have a reprojection RMS above {HIGH_RMS_PX:.1f} px "
-                   f"({names}{', ...' if len(high) > 8 else ''}): check focus, motion blur and the board's flatness.")
-    for r in camera_rows(data):
-        if r["sigma_t_mm"] is None and data.result.cameras[r["camera"]].covariance is None:
-            out.append(f"camera '{r['camera']}': no 1-sigma was estimated by method {data.result.method}.")
-        if data.views and r["views"] == 0:
-            out.append(f"camera '{r['camera']}' has no views with the board seen.")
+    """The report's warnings: the result's (the solve's and calibrate.verdict.result_warnings,
+    which calibration.yaml and the terminal have too), then what only the report met (a figure
+    it could not draw, views it could not place)."""
+    from hybrid_handeye.calibrate.verdict import result_warnings
+
+    out = list(data.result.warnings)
+    out += [w for w in result_warnings(data.result) + data.warnings if w not in out]
     return out
 
 

@@ -45,7 +45,7 @@ def render_report(data: ReportData, out: Path, export_files: list[str] | None = 
     files_dir.mkdir(parents=True, exist_ok=True)
     figures: list[tuple[str, str, str]] = []  # (section, file name, caption)
 
-    def add(section: str, name: str, draw: Callable[[], bytes | None], caption: str) -> None:
+    def add(section: str, name: str, draw: Callable[[], bytes | str | None], caption: str) -> None:
         # A figure that cannot be drawn costs the figure, not the report (calibration.yaml is
         # already written when the report is made).
         try:
@@ -54,13 +54,16 @@ def render_report(data: ReportData, out: Path, export_files: list[str] | None = 
             data.warnings.append(f"report figure {name} could not be drawn ({type(exc).__name__}: {exc}).")
             return
         if png:
-            (files_dir / name).write_bytes(png)
+            if isinstance(png, str):  # an SVG chart
+                (files_dir / name).write_text(png, encoding="utf-8")
+            else:
+                (files_dir / name).write_bytes(png)
             figures.append((section, name, caption))
 
     if data.views:
-        add("residuals", "residuals_per_view.png", lambda: figs.residuals_per_view(data),
+        add("residuals", "residuals_per_view.svg", lambda: figs.residuals_per_view(data),
             "Reprojection RMS of every view, per camera; the solver's outliers circled. Dashed lines separate groups.")
-        add("residuals", "residual_distribution.png", lambda: figs.residual_distribution(data),
+        add("residuals", "residual_distribution.svg", lambda: figs.residual_distribution(data),
             "Per-corner reprojection error (detected minus reprojected), per camera.")
         for k, v in enumerate(worst_views(data), start=1):
             add("worst", f"worst_view_{k}.jpg", lambda v=v: figs.draw_view(v, data.image_sizes.get(v.camera)),
@@ -68,21 +71,21 @@ def render_report(data: ReportData, out: Path, export_files: list[str] | None = 
                 f"{len(v.ids)} corners"
                 f"{' (outlier)' if v.outlier else ''}.")
     if data.pose_residuals:
-        add("residuals", "pose_residuals.png", lambda: figs.pose_residuals(data),
+        add("residuals", "pose_residuals.svg", lambda: figs.pose_residuals(data),
             "AXB = YC residual of every sample: rotation (deg) and translation (mm) of (A X B)^-1 (Y C).")
-    add("groups", "groups.png", lambda: figs.groups(data), "Residual per group (board pose) and camera.")
+    add("groups", "groups.svg", lambda: figs.groups(data), "Residual per group (board pose) and camera.")
     if data.convergence.costs:
         info = data.convergence.facts()
         text = "; ".join(f"{k.replace('_', ' ')}: {v:.4g}" if isinstance(v, float) else f"{k.replace('_', ' ')}: {v}"
                          for k, v in info.items())
         rounds = data.convergence.round_iterations
-        add("convergence", "convergence.png", lambda: figs.convergence(list(data.convergence.costs), rounds),
+        add("convergence", "convergence.svg", lambda: figs.convergence(list(data.convergence.costs), rounds),
             "Solver cost per iteration" + (f" ({text})." if text else ".")
             + (" Each round after the first starts again (dashed line) once outlier views were dropped or the "
                "robust loss rescaled." if len(rounds) > 1 else ""))
-    add("rig", "rig_3d.png", lambda: figs.rig_3d(data),
-        "The rig in the base frame: base axes, tcp poses (grey), wrist camera centres and optical axes, "
-        "fixed cameras, the board in each group.")
+    add("rig", "rig.svg", lambda: figs.rig(data),
+        "The rig in the base frame, from above and from the side: base axes, tcp poses (grey) and some tcp axes, "
+        "wrist camera centres and optical axes, fixed cameras, the board in each group.")
 
     md = _markdown(data, figures, export_files or [])
     (out / "report.md").write_text(md, encoding="utf-8")
@@ -141,21 +144,25 @@ UNCERTAINTY_HEADER = ["camera", "model 1-sigma trans (mm)", "empirical 1-sigma t
                       "jackknife over", "agree within 2x", "reported 1-sigma trans (mm), rot (deg)"]
 UNCERTAINTY_TEXT = ("Beside the model's 1-sigma (from the noise levels below and the geometry of the views), an "
                     "empirical one: a delete-one jackknife of the solve over the units named (groups of board "
-                    "poses, or blocks of samples). About equal: the noise model explains the scatter of the "
-                    "answer. Empirical well above the model: an error the model leaves out (pose-dependent robot "
-                    "kinematics, intrinsics, a board that moved); trust the empirical value. Well below: the "
-                    "model over-states a noise level, or too few units to tell. Where the jackknife exceeds the "
-                    "model beyond what its few units explain (a chi-square test at 95 %), the reported 1-sigma "
-                    "(calibration.yaml's sigma) is the jackknife's, marked 'inflated'; the model's stays as "
-                    "sigma_model.")
+                    "poses, or blocks of samples). The model's 1-sigma in this table is the part a jackknife can "
+                    "see: a kinematic error common to the whole session moves every unit alike, so its share is "
+                    "left out here (calibration.yaml: sigma_empirical.model_seen; the whole model's is "
+                    "sigma_model). About equal: the noise model explains the scatter of the answer. Empirical "
+                    "well above the model: an error the model leaves out (pose-dependent robot kinematics, "
+                    "intrinsics, a board that moved); trust the empirical value. Well below: the model "
+                    "over-states a noise level, or too few units to tell. Beyond 2x either way the solve warns "
+                    "(listed below). Where the jackknife exceeds the model beyond what its few units explain (a "
+                    "chi-square test at 95 %), the reported 1-sigma (calibration.yaml's sigma) is inflated to "
+                    "it; the last column then names the factor per quantity (reported over the model's 1-sigma, "
+                    "calibration.yaml's sigma_inflation.<quantity>.factor), as the terminal's warning does.")
 
 
 def _uncertainty_cells(r: dict) -> list[str]:
     return [r["camera"], _fmt(r["model_t_mm"], ".3f"), f"{r['emp_t_mm']:.3f}", _fmt(r["ratio_t"], ".2f"),
             _fmt(r["model_rot_deg"], ".4f"), f"{r['emp_rot_deg']:.4f}", _fmt(r["ratio_rot"], ".2f"),
-            f"{r['units']} {r['by']}", "no: see below" if r["disagree"] else "yes",
+            f"{r['units']} {r['by']}", "no: see the warning below" if r["disagree"] else "yes",
             f"{_fmt(r['reported_t_mm'], '.3f')}, {_fmt(r['reported_rot_deg'], '.4f')}"
-            + (" (inflated)" if r["inflated"] else "")]
+            + (f" (inflated: {r['inflated']})" if r["inflated"] else "")]
 
 
 NOISE_HEADER = ["noise level", "estimate", "per tool axis x, y, z"]
@@ -235,9 +242,11 @@ def _kinematics_section(data: ReportData) -> Section | None:
                     + (f" (estimated from the data, 1-sigma {scale['sigma']:.2f})" if scale.get("estimated") else "")
                     + (f"; {scale['why']}" if scale.get("why") else "") + ".")
     if applied:
-        text.append("The cameras' matrices are the physical transforms, for use with the corrected kinematics; "
-                    "robot_kinematics.uncorrected in calibration.yaml holds the ones that go with the poses the "
-                    "controller reports.")
+        text.append("The cameras' matrices (and every export) are the transforms that go with the TCP poses the "
+                    "controller reports: deploy those. The physical transforms, valid only with the corrections "
+                    "below applied to the robot description, are beside them (calibration.yaml "
+                    "cameras.<name>.physical, calibration.json's physical, a commented line in the ROS and URDF "
+                    "files).")
     items = tuple(f"{n}: the arm's kinematic share of the 1-sigma {s['translation_mm']:.3f} mm, "
                   f"{s['rotation_deg']:.4f} deg" for n, s in (k.get("sigma_share") or {}).items())
     factor = float(scale.get("factor", 1.0))
@@ -312,7 +321,7 @@ def _md_table(header: list[str], rows: list[list[str]]) -> str:
 
 
 FIGURE_SECTIONS = [("residuals", "Residuals"), ("worst", "Worst views"), ("groups", "Groups"),
-                   ("convergence", "Convergence"), ("rig", "The rig in 3D")]
+                   ("convergence", "Convergence"), ("rig", "The rig")]
 INTROS = {"worst": "Each camera's views with the largest reprojection RMS. Green circles: detected corners; red "
                    "crosses: the corners reprojected through the result; red lines: the error, magnified by the "
                    "factor in the image's label (the bar at the top right is drawn as long as the error it names)."}
@@ -332,12 +341,41 @@ class Section:
     warn: bool = False  # the list is of warnings
 
 
+def verdict_of(result):
+    """The result's verdict as calibration.yaml has it (``{answer, reasons}``), judged here for a
+    result that was not finished (calibrate.verdict)."""
+    from hybrid_handeye.calibrate.verdict import judge
+
+    return result.extra.get("verdict") or judge(result).to_dict()
+
+
+def deploy_text(result, export_files) -> str:
+    """Which transform to deploy and where it went."""
+    names = ", ".join(f"T_{c.parent}_{n}" for n, c in result.cameras.items())
+    text = (f"Deploy each camera's matrix ({names}): calibration.yaml cameras.<name>.matrix"
+            + (f", and the same transforms in {', '.join(export_files)}" if export_files else "") + ".")
+    if any(c.T_physical is not None for c in result.cameras.values()):
+        text += (" These go with the TCP poses the controller reports. The physical transforms beside them "
+                 "(cameras.<name>.physical) hold only with the arm's kinematic corrections applied to the robot "
+                 "description (see Robot kinematics).")
+    return text
+
+
+OPENING = 2  # the verdict and the deploy sections come before the summary list
+
+
+def _opening(data: ReportData, export_files) -> list[Section]:
+    v = verdict_of(data.result)
+    return [Section("verdict", f"Verdict: {v['answer']}", items=tuple(v["reasons"]), warn=v["answer"] != "use it"),
+            Section("deploy", "Deploy", text=deploy_text(data.result, export_files))]
+
+
 def sections(data: ReportData, figures, export_files) -> list[Section]:
     """What the report says, in order: cameras, the model's and the empirical 1-sigma, the noise
     levels, intrinsics, errors against the truth, warnings, outliers, the figure sections (groups
     with its table), the files written."""
     rows = camera_rows(data)
-    out = [Section("cameras", "Cameras", table=_camera_table(data, rows))]
+    out = [*_opening(data, export_files), Section("cameras", "Cameras", table=_camera_table(data, rows))]
     unc = uncertainty_rows(data)
     if unc:
         out.append(Section("uncertainty", "Uncertainty: the model's and the empirical 1-sigma", text=UNCERTAINTY_TEXT,
@@ -378,8 +416,9 @@ def sections(data: ReportData, figures, export_files) -> list[Section]:
 
 def _markdown(data: ReportData, figures, export_files) -> str:
     out = ["# Hand-eye calibration report", ""]
-    out += [f"- **{k}**: {v}" for k, v in _summary_lines(data)] + [""]
-    for sec in sections(data, figures, export_files):
+    for i, sec in enumerate(sections(data, figures, export_files)):
+        if i == OPENING:
+            out += [f"- **{k}**: {v}" for k, v in _summary_lines(data)] + [""]
         out += [f"## {sec.title}", ""]
         if sec.text is not None:
             out += [sec.text, ""]
@@ -400,22 +439,27 @@ def _html_table(header: list[str], rows: list[list[str]]) -> str:
 _CSS = """body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1200px;color:#222}
 table{border-collapse:collapse;margin:1em 0;font-size:.9em}th,td{border:1px solid #ccc;padding:.3em .6em;
 text-align:right}th{background:#f2f2f2}td:first-child,th:first-child{text-align:left}
-figure{margin:1em 0}figure img{max-width:100%;border:1px solid #ddd}figcaption{font-size:.85em;color:#555}
+figure{margin:1em 0}figure img,figure svg{max-width:100%;height:auto;border:1px solid #ddd}
+figcaption{font-size:.85em;color:#555}
 .warn li{color:#8a4b00}dl{display:grid;grid-template-columns:max-content auto;gap:.2em 1em}dt{font-weight:600}"""
 
 
 def _html(data: ReportData, figures, files_dir: Path, export_files) -> str:
     def fig_html(name: str, caption: str) -> str:
+        if name.endswith(".svg"):  # drawn by the browser, inline
+            return (f"<figure>{(files_dir / name).read_text(encoding='utf-8')}"
+                    f"<figcaption>{html.escape(caption)}</figcaption></figure>")
         b64 = base64.b64encode((files_dir / name).read_bytes()).decode("ascii")
         mime = "image/jpeg" if name.endswith(".jpg") else "image/png"
         return (f"<figure><img alt='{html.escape(name, quote=True)}' src='data:{mime};base64,{b64}'>"
                 f"<figcaption>{html.escape(caption)}</figcaption></figure>")
 
     parts = ["<!DOCTYPE html><html><head><meta charset='utf-8'><title>Hand-eye calibration report</title>",
-             f"<style>{_CSS}</style></head><body><h1>Hand-eye calibration report</h1><dl>"]
-    parts += [f"<dt>{html.escape(k)}</dt><dd>{html.escape(v)}</dd>" for k, v in _summary_lines(data)]
-    parts.append("</dl>")
-    for sec in sections(data, figures, export_files):
+             f"<style>{_CSS}</style></head><body><h1>Hand-eye calibration report</h1>"]
+    for i, sec in enumerate(sections(data, figures, export_files)):
+        if i == OPENING:
+            parts.append("<dl>" + "".join(f"<dt>{html.escape(k)}</dt><dd>{html.escape(v)}</dd>"
+                                          for k, v in _summary_lines(data)) + "</dl>")
         parts.append(f"<h2 id='{sec.key}'>{html.escape(sec.title)}</h2>")
         if sec.text is not None:
             parts.append(f"<p>{html.escape(sec.text)}</p>")

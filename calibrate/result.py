@@ -1,8 +1,9 @@
 """The calibration result and ``DIR/calibration.yaml`` exactly as docs/CONTRACT.md gives it.
 
 Every solver (pose-level or image-level) returns a :class:`CalibrationResult`; the report and
-the exports read it; ``write_calibration_yaml`` / ``read_calibration_yaml`` are the one place
-the file format lives.
+the exports read it. :meth:`CalibrationResult.to_dict` is the file's content;
+``write_calibration_yaml`` / ``read_calibration_yaml`` go through the file's one module,
+:mod:`recordings.calibration_file`.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ import yaml
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.errors import CalibrationInputError
 from hybrid_handeye.calibrate.solve_record import SolveRecord
+from hybrid_handeye.recordings.calibration_file import read_calibration_file, write_calibration_file
+from hybrid_handeye.recordings.errors import RecordingError
 from hybrid_handeye.recordings.model import plain
 from hybrid_handeye.recordings.rig import yaml_problem
 
@@ -24,6 +27,22 @@ def sigma_of_covariance(cov: np.ndarray) -> dict[str, float]:
     ``{"translation_mm", "rotation_deg"}``, the square roots of the traces of the two 3x3 blocks."""
     return {"translation_mm": float(np.sqrt(max(np.trace(cov[:3, :3]), 0.0)) * 1e3),
             "rotation_deg": float(np.degrees(np.sqrt(max(np.trace(cov[3:, 3:]), 0.0))))}
+
+
+QUANTITIES = (("translation", "translation_mm"), ("rotation", "rotation_deg"))
+
+
+def inflation_of(model: dict, reported: dict) -> dict[str, float]:
+    """The one inflation factor per quantity: the reported 1-sigma over the model's
+    (``{"translation": f, "rotation": f}``, 1: not inflated), from two ``sigma_of_covariance``
+    dicts. The terminal, calibration.yaml (``sigma_inflation.<quantity>.factor``) and the report
+    all give this figure."""
+    return {q: (float(reported[k]) / float(model[k]) if model.get(k) else 1.0) for q, k in QUANTITIES}
+
+
+def inflation_text(factors: dict) -> str:
+    """``"translation x1.08, rotation x1.18"``: the quantities inflated (factor above 1)."""
+    return ", ".join(f"{q} x{f:.2f}" for q, f in factors.items() if round(f, 3) > 1.0)
 
 
 @dataclass
@@ -42,6 +61,20 @@ class CameraResult:
     @property
     def parent(self) -> str:
         return "tcp" if self.mount == "wrist" else "base"
+
+    @property
+    def T_physical(self) -> np.ndarray | None:
+        """The kinematics-corrected ("physical") transform, where the solve estimated the arm's
+        kinematic corrections (``extra["physical"]``); None otherwise (``T`` is then both)."""
+        phys = self.extra.get("physical")
+        return None if not phys else np.asarray(phys["matrix"], dtype=float)
+
+    @property
+    def T_mount(self) -> np.ndarray:
+        """The camera's mount as the solve found it: the physical transform where the kinematics
+        were corrected, else ``T`` (what a simulated rig's ``true_pose`` is compared with)."""
+        phys = self.T_physical
+        return np.asarray(self.T, dtype=float) if phys is None else phys
 
     def set_sigma_from_covariance(self, cov: np.ndarray) -> None:
         """Store a 6x6 covariance (``[dt, dphi]`` order, see ``covariance``) and the scalar sigmas."""
@@ -86,11 +119,42 @@ class CalibrationResult:
                 entry["intrinsics"] = plain(c.intrinsics)
             entry.update(plain(c.extra))
             cams[name] = entry
-        out = {"cameras": cams, "method": self.method, "samples_used": int(self.samples_used)}
+        out = {"verdict": plain(self.extra["verdict"])} if "verdict" in self.extra else {}
+        out.update({"cameras": cams, "method": self.method, "samples_used": int(self.samples_used)})
         if self.warnings:
             out["warnings"] = list(self.warnings)
         out.update(plain(self.extra))
         return out
+
+
+PHYSICAL_NOTE = ("the kinematics-corrected transform: valid only with the arm's corrected kinematics "
+                 "(robot_kinematics.correction applied to the robot description); with the poses the controller "
+                 "reports, use matrix")
+
+
+def deploy_with_reported_poses(result: CalibrationResult) -> None:
+    """Make each camera's ``T`` the transform that goes with the controller's reported TCP poses.
+
+    With the arm's kinematic corrections estimated (``robot_kinematics.applied``), the solve's
+    camera transforms are the physical ones, valid only through the corrected kinematics, which
+    no controller applies to the TCP pose it reports; the transforms solved through the nominal
+    kinematics (``robot_kinematics.uncorrected``) are the ones a user deploys. They become ``T``
+    (calibration.yaml's ``matrix``, every export); the physical ones stay beside them as
+    ``extra["physical"]`` (calibration.yaml's ``cameras.<name>.physical``). The 1-sigma and
+    covariance are the solve's (they hold the arm's kinematic share). Nothing changes when the
+    corrections were not estimated."""
+    kin = result.extra.get("robot_kinematics") or {}
+    unc = kin.get("uncorrected") or {}
+    if not kin.get("applied") or not unc:
+        return
+    for name, cam in result.cameras.items():
+        if name not in unc or cam.T_physical is not None:
+            continue
+        phys = np.asarray(cam.T, dtype=float)
+        cam.T = np.asarray(unc[name], dtype=float)
+        cam.extra["physical"] = {"matrix": _clean(phys), "translation_m": _clean(phys[:3, 3]),
+                                 "quaternion_xyzw": _clean(tf.quat_from_matrix(phys[:3, :3])), "note": PHYSICAL_NOTE}
+    result.extra["robot_kinematics"] = {k: v for k, v in kin.items() if k != "uncorrected"}
 
 
 def _clean(a) -> list:
@@ -100,39 +164,24 @@ def _clean(a) -> list:
 
 
 def write_calibration_yaml(result: CalibrationResult, out_dir: str | Path) -> Path:
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "calibration.yaml"
-    tmp = path.with_suffix(".yaml.tmp")
-    tmp.write_text(yaml.safe_dump(result.to_dict(), sort_keys=False, default_flow_style=None))
-    tmp.replace(path)
-    return path
+    """``out_dir/calibration.yaml`` of ``result`` (the file's module: recordings.calibration_file)."""
+    return write_calibration_file(result.to_dict(), out_dir)
 
 
 def read_calibration_yaml(path: str | Path) -> CalibrationResult:
-    path = Path(path)
-    if path.is_dir():
-        path = path / "calibration.yaml"
-    if not path.exists():
-        raise CalibrationInputError(f"{path} does not exist; run 'handeye calibrate' to make it.")
+    """A result read back from its calibration.yaml (``path``: the file or its folder); no solver
+    record (``record`` None)."""
     try:
-        d = yaml.safe_load(path.read_text())
-        cams = {}
-        for name, c in d["cameras"].items():
-            T = np.asarray(c["matrix"], dtype=float)
-            if not tf.is_rigid(T, tol=1e-5):
-                raise CalibrationInputError(f"{path}: cameras.{name}.matrix is not a rigid 4x4 transform.")
-            sig = c.get("sigma") or {}
-            cams[name] = CameraResult(
-                name=name, mount=c["mount"], T=T,
-                sigma_rotation_deg=sig.get("rotation_deg"), sigma_translation_mm=sig.get("translation_mm"),
-                covariance=np.asarray(c["covariance_dt_dphi"]) if "covariance_dt_dphi" in c else None,
-                intrinsics=c.get("intrinsics"),
-            )
-        return CalibrationResult(cameras=cams, method=str(d["method"]), samples_used=int(d["samples_used"]),
-                                 warnings=list(d.get("warnings") or []))
-    except (KeyError, TypeError, ValueError, yaml.YAMLError, AttributeError) as exc:
-        raise CalibrationInputError(f"{path} is not a calibration.yaml made by handeye ({exc}).") from None
+        f = read_calibration_file(path)
+    except RecordingError as exc:
+        raise CalibrationInputError(str(exc)) from exc
+    cams = {n: CameraResult(name=n, mount=c.mount, T=c.T, sigma_rotation_deg=c.sigma_rotation_deg,
+                            sigma_translation_mm=c.sigma_translation_mm, covariance=c.covariance,
+                            intrinsics=c.intrinsics, extra={"physical": c.physical} if c.physical else {})
+            for n, c in f.cameras.items()}
+    extra = {"verdict": f.verdict} if f.verdict else {}
+    return CalibrationResult(cameras=cams, method=f.method, samples_used=f.samples_used, warnings=list(f.warnings),
+                             extra=extra)
 
 
 GUESS_ORTHO_TOL = 0.05  # an initial guess's rotation may be this far from orthonormal (rounded tables)

@@ -35,6 +35,7 @@ from hybrid_handeye.calibrate.bundle.problem import Problem
 from hybrid_handeye.calibrate.bundle.result import BundleResult
 from hybrid_handeye.calibrate.bundle.robot import PINNED_SHARE, drop_unsupported
 from hybrid_handeye.calibrate.errors import CalibrationInputError, DegenerateDataError
+from hybrid_handeye.calibrate.result import sigma_of_covariance
 
 # errors in variables: the first pass's noise levels (pixels; robot m and rad per tool axis; the scale of
 # the kinematic prior, estimated only with the DH corrections: calibrate/bundle/kinematic_scale.py), then estimated
@@ -259,6 +260,9 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
             kin_info["uncorrected"] = {n: T.tolist() for n, T in uncorrected.items() if n in state.cams}
     # the jackknife sees no session-wide kinematic bias: compared with the share it can see
     visible = {n: c + seen.get(n, 0.0) for n, c in cams_cov.items()}
+    for n in emp:  # what the jackknife is compared with (the disagreement warning's test)
+        if n in visible:
+            emp[n]["model_seen"] = sigma_of_covariance(visible[n])
     warnings += disagreement_warnings(emp, visible)
     if prob.kin is not None:
         cams_cov = {n: c + shares[n] if n in shares else c for n, c in cams_cov.items()}
@@ -269,7 +273,7 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
             inflation[n] = f
             if any(b["factor"] > 1 for b in f.values()):
                 cams_cov[n] = inflate(visible[n], f) + (model_cov[n] - visible[n])
-                warnings.append(inflation_warning(n, model_cov[n], f, j["units"], j["by"], visible[n]))
+                warnings.append(inflation_warning(n, model_cov[n], cams_cov[n], j["units"], j["by"], visible[n]))
     board_cov = {k[1]: v for k, v in cov.items() if k[0] == "board"}
     isig = {n: {"fx": s[0], "fy": s[1], "cx": s[2], "cy": s[3], "dist": list(s[4:])}
             for (kind, n), s in cov.items() if kind == "intr"}
@@ -287,12 +291,15 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
     n_rej = sum(int((~m).sum()) for m in res.corner_keep.values())
     if n_rej:
         res.warnings.append(f"{n_rej} outlier corner(s) in {len(res.corner_keep)} view(s) were left out.")
+    res.view_reprojected = prob.view_reprojections()  # the views the solve used, through its own state
     for i, v in enumerate(views):  # every usable view, also the excluded ones, at the solution
         key = "tool" if opts.board_mount == "tool" else v.group
-        if usable[i] and v.camera in state.cams and key in state.boards:
+        if i in res.view_reprojected:
+            sel, px = res.view_reprojected[i]
+            res.view_rms[i] = float(np.sqrt(np.mean(np.sum((px - v.corners_px[sel]) ** 2, axis=1))))
+        elif usable[i] and v.camera in state.cams and key in state.boards:  # excluded: through the arm's pose
             e2 = np.sum((res.reproject(v, P_all) - v.corners_px) ** 2, axis=1)
-            if i in keep and not flagged[i]:
-                e2 = e2[keep[i]]
+            res.view_reprojected[i] = (np.arange(len(e2)), res.reproject(v, P_all))
             res.view_rms[i] = float(np.sqrt(np.mean(e2)))
     for n in state.cams:  # RMS over every corner the solution used
         num = den = 0.0
@@ -302,5 +309,7 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
                 num += res.view_rms[i] ** 2 * m
                 den += m
         camera_rms[n] = float(np.sqrt(num / den)) if den else float("nan")
+    r = prob._final[2]  # the final RMS of the problem that gave the answer (drop_unsupported may re-solve)
+    res.convergence["final_rms_px"] = float(np.sqrt(np.mean(np.sum(r * r, axis=1))))
     return res
 

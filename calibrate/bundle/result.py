@@ -48,6 +48,10 @@ class BundleResult:
     # (translation, rotation) the test's {ratio, limit, dof, factor} (factor 1: not inflated)
     model_covariance: dict = field(default_factory=dict)
     sigma_inflation: dict = field(default_factory=dict)
+    # per usable dataset view: (index of each corner within the view, its reprojected pixels) at the
+    # solution; the views the solve used through its own state (estimated arm poses, kinematic
+    # corrections), the excluded ones through the arm's reported pose. The report draws these.
+    view_reprojected: dict = field(default_factory=dict)
 
     def T_cam_board(self, view) -> np.ndarray:
         """The estimated board pose in the view's camera."""
@@ -65,7 +69,7 @@ class BundleResult:
         return project_points(self.T_cam_board(view), board_points[view.corner_ids], intr.K, intr.dist)
 
     def to_calibration_result(self, dataset, method: str = "bundle"):
-        from hybrid_handeye.calibrate.result import CalibrationResult, CameraResult, sigma_of_covariance
+        from hybrid_handeye.calibrate.result import CalibrationResult, CameraResult, inflation_of, sigma_of_covariance
 
         cams = {}
         for name, T in self.cameras.items():
@@ -83,10 +87,15 @@ class BundleResult:
             if name in self.empirical_sigma:
                 c.extra["sigma_empirical"] = dict(self.empirical_sigma[name])
             if name in self.sigma_inflation:
-                m = self.model_covariance[name]
-                c.extra["sigma_model"] = sigma_of_covariance(m)
-                c.extra["sigma_inflation"] = {b: {k: float(v) for k, v in f.items()}
-                                              for b, f in self.sigma_inflation[name].items()}
+                model = sigma_of_covariance(self.model_covariance[name])
+                c.extra["sigma_model"] = model
+                factor = inflation_of(model, sigma_of_covariance(self.covariance[name]))
+                # per quantity: the one factor (reported 1-sigma / the model's) and the jackknife test
+                # behind it (its variance factor on the part of the model the jackknife sees)
+                c.extra["sigma_inflation"] = {
+                    b: {"factor": factor[b], "test": {("variance_factor" if k == "factor" else k): float(v)
+                                                      for k, v in f.items()}}
+                    for b, f in self.sigma_inflation[name].items()}
             if name in self.kinematics.get("sigma_share", {}):
                 c.extra["sigma_robot_kinematics"] = dict(self.kinematics["sigma_share"][name])
             cams[name] = c
