@@ -40,6 +40,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.errors import CalibrationInputError
+from hybrid_handeye.calibrate.export_ros2 import write_ros2_exports
 from hybrid_handeye.calibrate.result import CalibrationResult, CameraResult
 from hybrid_handeye.recordings.model import plain
 
@@ -255,6 +256,7 @@ def to_json_dict(result: CalibrationResult, frames: Mapping[str, str] | None = N
 
 
 # ---------------------------------------------------------------- all of them ---------------------------
+# the files every export writes; the UR kinematics (KINEMATICS_FILE) only where they were estimated
 EXPORT_FILES = ("ros2_static_tf.sh", "calibration.launch.py", "calibration.urdf.xacro",
                 "calibration_joints.urdf", "calibration.json")
 
@@ -299,10 +301,6 @@ class FrameNames(Mapping[str, str]):
                                         f"not have; the frames are {', '.join(sorted(known))}.")
 
 
-EXPORT_FILES = ("ros2_static_tf.sh", "calibration.launch.py", "calibration.urdf.xacro", "calibration_joints.urdf",
-                "calibration.json")
-
-
 def write_exports(result: CalibrationResult, out_dir: str | Path,
                   frames: Mapping[str, str] | None = None) -> dict[str, Path]:
     """Write every export into ``out_dir``; returns ``{file name: path}``."""
@@ -322,7 +320,5 @@ def write_exports(result: CalibrationResult, out_dir: str | Path,
         p.write_text(text, encoding="utf-8")
         paths[name] = p
     paths["ros2_static_tf.sh"].chmod(0o755)
-    from hybrid_handeye.calibrate.export_ros2 import write_ros2_exports
-
     paths.update(write_ros2_exports(result, out))  # the UR description's kinematics, where estimated
     return paths

@@ -25,11 +25,11 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-from hybrid_handeye.calibrate.export import EXPORT_FILES
+from hybrid_handeye.calibrate.export import EXPORT_FILES, KINEMATICS_FILE
 from hybrid_handeye.calibrate.report_html import REPORT_FILES
 from hybrid_handeye.recordings.calibration_file import CALIBRATION_FILE
 
-OWNED = (CALIBRATION_FILE, "report.html", "report.md", REPORT_FILES, *EXPORT_FILES)
+OWNED = (CALIBRATION_FILE, "report.html", "report.md", REPORT_FILES, *EXPORT_FILES, KINEMATICS_FILE)
 STAGE_PREFIX = ".handeye-partial-"
 
 
