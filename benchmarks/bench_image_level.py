@@ -87,7 +87,7 @@ def timing() -> list[tuple]:
     solve_pose_level(ds, "closed-form")
     t_pose = time.perf_counter() - t0
     return [(f"bundle adjustment, {len(ds.views)} views, {n_corners} corners", f"{t_ba:.2f} s",
-             f"{res.convergence['iterations']} iterations", f"{t_ba / 5.0:.2f} of the 5 s target",
+             f"{res.convergence.iterations} iterations", f"{t_ba / 5.0:.2f} of the 5 s target",
              f"{t_ba / t_pose:.2f}x PnP + closed form ({t_pose:.2f} s)")]
 
 

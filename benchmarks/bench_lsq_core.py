@@ -59,7 +59,7 @@ def in_house(ds, opts, P, active, init, scale=1.0):
     prob = Problem(ds, opts, active, init.copy_state(), P, scale)
     info = prob.solve(opts.max_iterations)
     dt = time.perf_counter() - t0
-    return prob, prob.state, prob.cost(prob.state), dt, info["iterations"]
+    return prob, prob.state, prob.cost(prob.state), dt, info.iterations
 
 
 def scipy_trf(ds, opts, P, active, init, scale=1.0):

@@ -97,22 +97,17 @@ def bundle_record(res, dataset):
     views = tuple(ViewStat(camera=v.camera, sample=int(v.sample), group=int(v.group), corners=int(v.count),
                            rms_px=float(rms) if np.isfinite(rms) else None, outlier=bool(flag))
                   for v, rms, flag in zip(dataset.views, res.view_rms, res.view_flagged))
-    c = res.convergence or {}
-
-    def num(key, kind=float):
-        return kind(c[key]) if c.get(key) is not None else None
-
-    conv = Convergence(costs=tuple(float(v) for v in c.get("cost_history") or ()), iterations=num("iterations", int),
-                       rounds=num("rounds", int), converged=num("converged", bool),
-                       initial_rms_px=num("initial_rms_px"), final_rms_px=num("final_rms_px"),
-                       seconds=num("seconds"), round_iterations=tuple(int(n) for n in c.get("round_iterations") or ()))
+    c, nz = res.convergence, res.noise
+    conv = Convergence(costs=c.cost_history, iterations=c.iterations, rounds=c.rounds, converged=c.converged,
+                       initial_rms_px=c.initial_rms_px, final_rms_px=c.final_rms_px, seconds=c.seconds,
+                       round_iterations=c.round_iterations)
+    noise = {"corner_px": float(res.sigma_px)}
+    if nz is not None and nz.robot_translation_mm is not None:
+        noise.update(robot_translation_mm=nz.robot_translation_mm, robot_rotation_deg=nz.robot_rotation_deg)
     return SolveRecord(solver=IMAGE_SOLVER, board_poses={int(g): np.asarray(T, dtype=float)
                                                          for g, T in res.board_poses.items()},
                        T_tcp_board=None if res.T_tcp_board is None else np.asarray(res.T_tcp_board, dtype=float),
-                       views=views, noise={"corner_px": float(res.sigma_px),
-                                           **{k: float(v) for k, v in res.noise.items()
-                                              if k in ("robot_translation_mm", "robot_rotation_deg")}},
-                       convergence=conv)
+                       views=views, noise=noise, convergence=conv)
 
 
 def pnp_pose_data(dataset, wrist: str | None = None, fixed: str | None = None):

@@ -60,7 +60,7 @@ def test_recovers_truth_within_reported_sigma(rig):
     ds, truth = simulate(noise_px=0.3, rng=11, **rig)
     res = bundle_adjust(ds, board_mount=rig.get("board_mount", "static"))
     assert set(res.cameras) == set(truth.cameras)
-    assert res.convergence["converged"]
+    assert res.convergence.converged
     assert abs(res.sigma_px - 0.3) < 0.03  # the noise is estimated from the residuals
     assert not res.view_flagged.any()
     assert_within_sigma(res, truth)
@@ -183,7 +183,7 @@ def test_robust_scale_follows_the_noise():
     ds, truth = simulate(n_groups=3, per_group=6, noise_px=1.2, rng=13)
     res = bundle_adjust(ds)
     assert abs(res.sigma_px - 1.2) < 0.1  # not shrunk by a loss turning at 1 px
-    assert 3.0 < res.convergence["loss_scale_px"] < 4.5
+    assert 3.0 < res.convergence.loss_scale_px < 4.5
     assert not res.view_flagged.any()
     assert_within_sigma(res, truth)
 

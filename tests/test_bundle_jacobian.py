@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from hybrid_handeye.calibrate.board import object_points
 from hybrid_handeye.calibrate.bundle import BundleOptions
+from hybrid_handeye.calibrate.bundle.noise import NoiseLevels
 from hybrid_handeye.calibrate.bundle.problem import Problem, State
 from hybrid_handeye.calibrate.synthetic import default_intrinsics, simulate
 from hybrid_handeye.recordings.rig import CameraIntrinsics
@@ -25,7 +26,8 @@ def test_analytic_jacobian_matches_finite_differences(rig, eiv):
     boards = {"tool": truth.T_tcp_board} if mount == "tool" else dict(truth.T_base_board)
     st = State(dict(truth.cameras), boards, {n: c.intrinsics for n, c in ds.cameras.items()})
     _, P = object_points(ds.board)
-    prob = Problem(ds, opts, np.ones(len(ds.views), dtype=bool), st, P, noise=(0.5, 1e-3, 1e-3) if eiv else None)
+    noise = NoiseLevels(0.5, 1e-3, 1e-3) if eiv else None
+    prob = Problem(ds, opts, np.ones(len(ds.views), dtype=bool), st, P, noise=noise)
     rng = np.random.default_rng(3)
     for s, T in st.tcp.items():  # true arm poses off the reported ones (errors in variables)
         st.tcp[s] = T @ np.block([[np.eye(3), rng.normal(scale=0.01, size=(3, 1))], [np.zeros((1, 3)), 1.0]])

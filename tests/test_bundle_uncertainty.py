@@ -64,8 +64,8 @@ def test_repeated_frames_of_a_fixed_camera_count_once():
     seen = set()
     one.views = [v for v in one.views if v.camera != "fixed" or not (v.group in seen or seen.add(v.group))]
     r_dup, r_one, r_ind = (bundle_adjust(d, **MODEL_ONLY) for d in (dup, one, ds))
-    assert r_dup.convergence["repeat_correlation"]["fixed"] > 0.95
-    assert r_ind.convergence["repeat_correlation"]["fixed"] < 0.2  # independent noise: no correction
+    assert r_dup.convergence.repeat_correlation["fixed"] > 0.95
+    assert r_ind.convergence.repeat_correlation["fixed"] < 0.2  # independent noise: no correction
     s = {k: np.sqrt(np.trace(r.covariance["fixed"][:3, :3])) for k, r in (("dup", r_dup), ("one", r_one))}
     assert s["dup"] == pytest.approx(s["one"], rel=0.15), s
     r, t = tf.pose_error(r_dup.cameras["fixed"], r_one.cameras["fixed"])
@@ -93,6 +93,6 @@ def test_sigma_matches_spread_when_a_fixed_cameras_errors_repeat_within_groups()
         res = bundle_adjust(ds, **MODEL_ONLY)
         errs.append(np.sum((truth.cameras["fixed"][:3, 3] - res.cameras["fixed"][:3, 3]) ** 2))
         var.append(np.trace(res.covariance["fixed"][:3, :3]))
-        rho.append(res.convergence["repeat_correlation"]["fixed"])
+        rho.append(res.convergence.repeat_correlation["fixed"])
     assert np.mean(rho) == pytest.approx(0.5, abs=0.1)
     assert np.sqrt(np.mean(errs) / np.mean(var)) == pytest.approx(1.0, abs=0.25)

@@ -116,7 +116,7 @@ def test_estimated_correction_reduces_the_error_and_recovers_the_arm(arm, solves
     z = (got - true[model.index])[well] / sd[well]
     assert np.all(np.abs(z) < 4.0), z
     # ... and the correction explains the arm's error: the robot's noise falls to its reading noise
-    assert est.noise["robot_translation_mm"] < 0.5 * off.noise["robot_translation_mm"]
+    assert est.noise.robot_translation_mm < 0.5 * off.noise.robot_translation_mm
 
 
 def test_without_joints_or_with_a_wrong_model_nothing_changes():

@@ -38,10 +38,10 @@ def test_eiv_recovers_truth_and_noise_levels(noisy_arm):
     exact = bundle_adjust(ds, BundleOptions(robot_error=False, empirical_sigma=False))
     n = eiv.noise
     # 50 samples x 3 axes: the robot levels to ~10 % (1/sqrt(2 x 50 dof) per axis), pixels to ~1 %
-    assert abs(n["pixel_px"] - 0.3) < 0.03, n
-    assert abs(n["robot_translation_mm"] - SIG_T * 1e3) < 0.3 * SIG_T * 1e3, n
-    assert abs(n["robot_rotation_deg"] - np.degrees(SIG_R)) < 0.3 * np.degrees(SIG_R), n
-    assert len(n["robot_translation_mm_tool_xyz"]) == 3
+    assert abs(n.pixel_px - 0.3) < 0.03, n
+    assert abs(n.robot_translation_mm - SIG_T * 1e3) < 0.3 * SIG_T * 1e3, n
+    assert abs(n.robot_rotation_deg - np.degrees(SIG_R)) < 0.3 * np.degrees(SIG_R), n
+    assert len(n.robot_translation_mm_tool_xyz) == 3
     e_eiv, e_exact = errors(eiv, truth), errors(exact, truth)
     for cam in truth.cameras:
         s_t, s_r = sigmas(eiv, cam)
@@ -61,8 +61,8 @@ def test_exact_arm_gives_back_the_bundle_adjustment():
     eiv = bundle_adjust(ds, BundleOptions(empirical_sigma=False))
     exact = bundle_adjust(ds, BundleOptions(robot_error=False, empirical_sigma=False))
     # the robot levels shrink towards 0 (a few microns / thousandths of a degree: pinned by the prior)
-    assert eiv.noise["robot_translation_mm"] < 0.03 and eiv.noise["robot_rotation_deg"] < 0.005, eiv.noise
-    assert eiv.convergence["rounds"] <= 8
+    assert eiv.noise.robot_translation_mm < 0.03 and eiv.noise.robot_rotation_deg < 0.005, eiv.noise
+    assert eiv.convergence.rounds <= 8
     for cam, T in exact.cameras.items():
         rot, tr = tf.pose_error(eiv.cameras[cam], T)
         s_t, s_r = sigmas(exact, cam)

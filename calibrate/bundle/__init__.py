@@ -29,8 +29,9 @@ the covariances ``CameraResult.set_sigma_from_covariance`` takes.
 Modules: ``camera`` (the projection), ``options``, ``initialise`` (PnP and the closed forms),
 ``problem`` (residuals, Jacobian, normal equations on calibrate/lsq.py, the LM solve), ``robot``
 (the arm-pose terms of the problem), ``kinematic`` (the DH corrections), ``empirical`` (the jackknife 1-sigma),
-``diagnostics`` (the checks after the solve and their messages), ``result``, ``adjust`` (the
-rounds of solve and outlier rejection: :func:`bundle_adjust`).
+``noise`` (the typed noise levels), ``convergence`` (the typed solve records), ``rounds`` (the
+rounds of solve and outlier rejection), ``diagnostics`` (the checks after the solve and their
+messages), ``result``, ``adjust`` (the stages, :func:`bundle_adjust`).
 """
 
 from hybrid_handeye.calibrate.bundle.adjust import bundle_adjust

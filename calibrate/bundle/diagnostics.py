@@ -131,7 +131,7 @@ def board_scale(prob: Problem) -> tuple[float, float] | None:
         return None
     ds = -(gs - float(Hih @ normal.gradient())) / schur
     dof = 2 * int(wts.sum()) - prob.n_params - 1
-    s2 = prob.noise[0] ** 2 if prob.eiv else float(np.sum(wts * np.sum(r * r, axis=1)) / max(dof, 1))
+    s2 = prob.noise.pixel_px ** 2 if prob.eiv else float(np.sum(wts * np.sum(r * r, axis=1)) / max(dof, 1))
     return float(ds), float(np.sqrt(s2 / schur))
 
 
@@ -178,7 +178,7 @@ def explainable_scale(prob: Problem, dataset, sd: float, ds: float = 0.0) -> dic
     if prob.eiv and len(dataset.samples) >= 2:
         t = np.array([A[:3, 3] for _, A in dataset.samples.values()])
         span = float(np.sqrt(np.mean(np.sum((t - t.mean(axis=0)) ** 2, axis=1))))
-        s_t = float(np.sqrt(np.mean(np.square(np.broadcast_to(prob.noise[1], 3)))))
+        s_t = float(np.sqrt(np.mean(np.square(prob.noise.robot_translation_m))))
         robot = float(np.sqrt(max(s_t ** 2 - (ds * span) ** 2, 0.0))) / span if span > 0 else 0.0
     focal = 0.0 if prob.opts.refine_intrinsics else FOCAL_REL_GIVEN
     return {"robot": robot, "focal": focal, "measurement": float(sd),

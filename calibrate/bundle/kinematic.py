@@ -167,10 +167,10 @@ class KinematicTerms(ArmPoseTerms):
     the arm-pose terms). ``State.kin`` holds ``delta`` when it is estimated (None: not)."""
 
     def _kin_init(self, dataset, state) -> None:
-        """``noise[3]`` (when given): the scale ``k`` of the prior (kinematic_scale.py); ``kin.sigma``
+        """``noise.kinematic_scale``: the scale ``k`` of the prior (kinematic_scale.py); ``kin.sigma``
         is ``k`` x the stated accuracy."""
         self.kin = None
-        self.kin_scale = float(self.noise[3]) if self.noise is not None and len(self.noise) > 3 else 1.0
+        self.kin_scale = self.noise.kinematic_scale if self.noise is not None else 1.0
         if self.eiv and self.tcp_samples and self.opts.kinematics != "off":
             self.kin = arm_model(dataset, self.opts.kinematic_accuracy)[0]
             if self.kin is not None:
@@ -188,7 +188,7 @@ class KinematicTerms(ArmPoseTerms):
         return out
 
     def kin_prior_weights(self) -> np.ndarray:
-        return (self.noise[0] / self.kin.sigma) ** 2
+        return (self.noise.pixel_px / self.kin.sigma) ** 2
 
     def kin_cost(self, st) -> float:
         if not self.kin_estimate:
@@ -236,7 +236,7 @@ class KinematicTerms(ArmPoseTerms):
         posterior when estimated, else its prior)."""
         Hb, Hdd, _ = self._border(with_gradient=False)
         Y = np.column_stack([normal.solve(Hb[:, c]) for c in range(Hb.shape[1])])
-        info = (Hdd - Hb.T @ Y) / self.noise[0] ** 2
+        info = (Hdd - Hb.T @ Y) / self.noise.pixel_px ** 2
         info = 0.5 * (info + info.T)
         prior = np.diag(self.kin.sigma ** 2)
         C = np.linalg.inv(info + np.diag(1.0 / self.kin.sigma ** 2)) if self.kin_estimate else prior
@@ -260,19 +260,19 @@ class KinematicTerms(ArmPoseTerms):
         Yb = np.array([Y[self.tcp_off[s_]:self.tcp_off[s_] + 6] for s_ in self.tcp_samples])
         M = Yb + Jinv @ self.kin_L  # (S, 6, k)
         self._vc = (Cb + M @ Cd[None] @ np.swapaxes(M, 1, 2), ss, n)
-        basis = scale_basis(self.state.kin, self.kin.sigma, D / self.noise[0] ** 2, self.kin_scale)
+        basis = scale_basis(self.state.kin, self.kin.sigma, D / self.noise.pixel_px ** 2, self.kin_scale)
         try:
             return self._with_scale(super().variance_components(), 1.0 if basis.k is None else basis.k)
         finally:
             self._vc = (Cb, ss, n)
 
     def _with_scale(self, est, k: float):
-        """The robot's variance components with the prior's scale ``k`` appended (its share of
-        the pixels' information is 1: it never counts as pinned)."""
+        """The robot's variance components (a NoiseLevels) with the prior's scale ``k`` (its share
+        of the pixels' information is 1: it never counts as pinned)."""
         if est is None:
             return None
         self.vc_share = (*self.vc_share[:3], 1.0)
-        return (*est, float(k))
+        return dataclasses.replace(est, kinematic_scale=float(k))
 
 
 # ---------------------------------------------------------------------------------------------- after a solve

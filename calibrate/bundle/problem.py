@@ -25,7 +25,9 @@ from __future__ import annotations
 import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle.camera import project_normalized
+from hybrid_handeye.calibrate.bundle.convergence import SolveInfo
 from hybrid_handeye.calibrate.bundle.kinematic import KinematicTerms
+from hybrid_handeye.calibrate.bundle.noise import NoiseLevels
 from hybrid_handeye.calibrate.bundle.options import N_REFINED_DIST, BundleOptions
 from hybrid_handeye.calibrate.bundle.robot import _chain, _cross_rows
 from hybrid_handeye.calibrate.lsq import BlockArrow, robust_weights
@@ -55,10 +57,9 @@ class State:
 
 class Problem(KinematicTerms):
     def __init__(self, dataset, opts: BundleOptions, active: np.ndarray, state: State, P_all: np.ndarray,
-                 scale: float = 1.0, keep: dict | None = None, noise: tuple[float, float, float] | None = None):
-        """``noise``: ``(sigma_px, sigma_robot_translation_m, sigma_robot_rotation_rad[, kinematic
-        prior scale])`` to treat the arm's poses as observations (None: exact, today's bundle
-        adjustment; the scale of calibrate/bundle/kinematic_scale.py defaults to 1)."""
+                 scale: float = 1.0, keep: dict | None = None, noise: NoiseLevels | None = None):
+        """``noise``: the levels (calibrate/bundle/noise.py) to treat the arm's poses as
+        observations (None: exact, the plain bundle adjustment)."""
         self.opts = opts
         self.noise = noise
         self.scale = float(scale)
@@ -331,7 +332,7 @@ class Problem(KinematicTerms):
             new.intr[n] = CameraIntrinsics(size=I.size, K=K, dist=d)
         return new
 
-    def solve(self, max_iterations: int, on_step=None) -> dict:
+    def solve(self, max_iterations: int, on_step=None) -> SolveInfo:
         """Levenberg-Marquardt; ``on_step(iteration, rms_px)`` after each accepted step (progress)."""
         st = self.state
         normal, cost, r, _ = self.normal_equations(st)
@@ -369,8 +370,8 @@ class Problem(KinematicTerms):
         rms = float(np.sqrt(np.mean(np.sum(r * r, axis=1))))
         # iterations: the accepted steps (a last try that found no better cost changes nothing), so
         # cost_history holds iterations + 1 values
-        return {"iterations": len(history) - 1, "converged": converged, "initial_rms_px": rms0, "final_rms_px": rms,
-                "cost_history": history}
+        return SolveInfo(iterations=len(history) - 1, converged=converged, initial_rms_px=rms0, final_rms_px=rms,
+                         cost_history=tuple(float(c) for c in history))
 
     def corner_outliers(self, threshold_px: float) -> tuple[dict[int, np.ndarray], np.ndarray]:
         """``({dataset view: mask over its corners}, mask over observations)`` of the corners whose
@@ -422,7 +423,7 @@ class Problem(KinematicTerms):
         Scov, _, Cb, _ = normal.inverse_blocks(check_rank=False)
         if self.eiv:  # the weights hold the noise levels: cov = sigma_px^2 H^-1
             self._vc = (Cb, float(np.sum(inl * np.sum(r * r, axis=1))), 2 * int(inl.sum()))
-            s2 = self.noise[0] ** 2
+            s2 = self.noise.pixel_px ** 2
         for n, o in self.cam_off.items():
             out[("cam", n)] = s2 * Scov[o:o + 6, o:o + 6]
         for n, o in self.intr_off.items():

@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle.camera import project_points
+from hybrid_handeye.calibrate.bundle.convergence import BundleConvergence
+from hybrid_handeye.calibrate.bundle.noise import NoiseEstimate
 from hybrid_handeye.calibrate.bundle.options import BundleOptions
 from hybrid_handeye.recordings.rig import CameraIntrinsics
 
@@ -25,7 +27,7 @@ class BundleResult:
     view_flagged: np.ndarray  # per dataset view: flagged as an outlier (excluded when exclude_outliers)
     camera_rms: dict[str, float]  # RMS over the camera's inlier corners (px)
     sigma_px: float  # estimated corner noise (px), the covariance's scale
-    convergence: dict
+    convergence: BundleConvergence
     options: BundleOptions
     warnings: list[str] = field(default_factory=list)
     initial: dict[str, np.ndarray] = field(default_factory=dict)  # initial camera poses
@@ -35,9 +37,9 @@ class BundleResult:
     board_scale: dict | None = None
     # fixed intrinsics: what refining them would change, per camera (_intrinsics_check)
     intrinsics_check: dict = field(default_factory=dict)
-    # the noise levels the covariance rests on: pixel_px and, with the robot's error modelled,
-    # robot_translation_mm and robot_rotation_deg (estimated from the data)
-    noise: dict = field(default_factory=dict)
+    # the noise levels the covariance rests on: the corners' and, with the robot's error modelled,
+    # the arm's per tool axis (estimated from the data)
+    noise: NoiseEstimate | None = None
     # per camera: the empirical 1-sigma {translation_mm, rotation_deg, method, units} (jackknife)
     empirical_sigma: dict = field(default_factory=dict)
     # the robot's kinematic error (calibrate/bundle/kinematic.py): mode, applied, why, prior, the
@@ -106,11 +108,11 @@ class BundleResult:
             "loss": self.options.loss,
             "reprojection_rms_px": {k: float(v) for k, v in self.camera_rms.items()},
             "pixel_noise_px": float(self.sigma_px),
-            "noise": dict(self.noise),
+            "noise": self.noise.to_dict() if self.noise is not None else {},
             "outlier_views": [d for d in views if d["outlier"]],
             "view_residuals": views,
             "board_poses": boards,
-            "convergence": self.convergence,
+            "convergence": self.convergence.to_dict(),
             "robot_kinematics": dict(self.kinematics),
         }
         if self.board_scale is not None:

@@ -13,6 +13,7 @@ outlier (its images contradict its reported pose).
 from __future__ import annotations
 
 import numpy as np
+from hybrid_handeye.calibrate.bundle.noise import NoiseLevels
 
 
 def _cross_rows(J: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -97,23 +98,22 @@ class ArmPoseTerms:
         return out
 
     def tcp_outliers(self, noise, z_min: float) -> list[int]:
-        """The samples whose pose correction, in units of the robot noise ``noise[1:]``, exceeds
+        """The samples whose pose correction, in units of the robot noise (a NoiseLevels), exceeds
         ``z_min`` and 3x the median."""
         if not self.tcp_samples:
             return []
         pr = self.prior_residuals(self.state)
-        z = np.sqrt(np.sum((pr / np.r_[np.broadcast_to(noise[1], 3), np.broadcast_to(noise[2], 3)]) ** 2, axis=1))
+        z = np.sqrt(np.sum((pr / noise.robot) ** 2, axis=1))
         thr = max(z_min, 3.0 * float(np.median(z)))
         return [s_ for s_, zi in zip(self.tcp_samples, z) if zi > thr]
 
     def prior_weights(self) -> np.ndarray:
         """(6,) ``(sigma_px / sigma_k)^2`` per tool axis (translation x y z, rotation x y z)."""
-        sp, st_, sr = self.noise[:3]
-        return np.r_[np.broadcast_to((sp / np.asarray(st_)) ** 2, 3), np.broadcast_to((sp / np.asarray(sr)) ** 2, 3)]
+        return (self.noise.pixel_px / self.noise.robot) ** 2
 
     def variance_components(self):
-        """Re-estimated ``(sigma_px, sigma_robot_translation_m (3,), sigma_robot_rotation_rad (3,))``
-        (per tool axis) from the residuals of the last :meth:`covariance`: each component's weighted
+        """Re-estimated NoiseLevels (the pixels' and the robot's per tool axis; the kinematic
+        scale kept) from the residuals of the last :meth:`covariance`: each component's weighted
         square sum over its redundancy ``n_k - tr(H^-1 N_k)`` (Helmert / Foerstner variance
         components); a component with less than one degree of freedom keeps its value (None: nothing
         to estimate)."""
@@ -129,11 +129,9 @@ class ArmPoseTerms:
         red_px = n_px - (self.n_params - float(u.sum()))
         share = 1 - u / S  # the pixels' share of each component's information
         self.vc_share = (1.0, share[:3], share[3:])
-        sp, st_, sr = self.noise[:3]
-        old = np.r_[np.broadcast_to(st_, 3), np.broadcast_to(sr, 3)]
-        sig = np.where(red >= 1, np.sqrt(np.sum(pr ** 2, axis=0) / np.maximum(red, 1e-12)), old)
-        sp = float(np.sqrt(ss_px / red_px)) if red_px >= 1 else sp
-        return sp, sig[:3], sig[3:]
+        sig = np.where(red >= 1, np.sqrt(np.sum(pr ** 2, axis=0) / np.maximum(red, 1e-12)), self.noise.robot)
+        sp = float(np.sqrt(ss_px / red_px)) if red_px >= 1 else self.noise.pixel_px
+        return NoiseLevels(sp, sig[:3], sig[3:], self.noise.kinematic_scale)
 
 
 # a robot level the pixels hold less than this share of the information on, and still falling, is
@@ -158,15 +156,14 @@ def drop_unsupported(prob, make, floor: tuple[float, float], max_iterations: int
     est = prob.variance_components()
     if est is None:
         return prob
-    sp, st_, sr = prob.noise[:3]
-    old = np.r_[np.broadcast_to(st_, 3), np.broadcast_to(sr, 3)]
+    sp, old = prob.noise.pixel_px, prob.noise.robot
     share = np.r_[prob.vc_share[1], prob.vc_share[2]]
     lo = np.repeat(floor, 3)
-    drop = (share < PINNED_SHARE) & (np.r_[est[1], est[2]] <= old) & (old > lo)
+    drop = (share < PINNED_SHARE) & (est.robot <= old) & (old > lo)
     if not np.any(drop):
         return prob
     new = np.where(drop, lo, old)
-    cand = make((sp, new[:3], new[3:], *prob.noise[3:]))  # further components (the kinematic prior's scale) kept
+    cand = make(prob.noise.with_robot(new))  # the kinematic prior's scale kept
     cand.solve(max_iterations)
     nu = float(np.sum(share[drop]) * len(prob.tcp_samples))
     chi2 = 2.0 * (cand._final[1] - prob._final[1]) / sp ** 2
