@@ -62,6 +62,10 @@ def add_arguments(parser) -> None:
     img.add_argument("--no-robot-error", action="store_true",
                      help="take the arm's poses (T_base_tcp) as exact; default: each is an observation whose noise "
                           "(robot translation and rotation) is estimated with the pixel noise")
+    img.add_argument("--arm-model", choices=("choose", "exact", "errors-in-variables", "smooth"), default=None,
+                     help="the arm's error model: choose (by cross-validated prediction of held-out views), exact "
+                          "(= --no-robot-error), errors-in-variables (default: each arm pose an observation) or "
+                          "smooth (beside that, an error field smooth over the workspace, no joints needed)")
     img.add_argument("--kinematics", choices=("auto", "estimate", "consider", "off"), default=None,
                      help="the robot's kinematic error, from the recorded joints: estimate small DH corrections "
                           "(prior: robot.kinematic_accuracy), consider (only widen the 1-sigma by it), off, or auto "
@@ -125,7 +129,8 @@ def run(args) -> int:
 
 IMAGE_OPTIONS = ("refine_intrinsics", "board_mount", "workers", "detector_param", "use_recorded_detections",
                  "use_rejected_views", "min_corners", "loss", "loss_scale_px", "no_board_scale_check",
-                 "outlier_factor", "estimate_board_scale", "no_robot_error", "no_empirical_sigma", "kinematics")
+                 "outlier_factor", "estimate_board_scale", "no_robot_error", "no_empirical_sigma", "kinematics",
+                 "arm_model")
 
 
 def refuse_image_options(args, path: Path) -> None:
@@ -265,6 +270,9 @@ def summary(result, written: Path) -> str:
         lines.append(f"  noise estimated: corners {noise['pixel_px']:.3f} px, arm "
                      f"{noise['robot_translation_mm']:.3f} mm / {noise['robot_rotation_deg']:.4f} deg per axis "
                      "(RMS over the tool axes)")
+    choice = result.extra.get("arm_model_choice")
+    if choice:
+        lines.append(f"  arm model: {choice['chosen']}, chosen because {choice['why']}")
     kin = result.extra.get("robot_kinematics") or {}
     if kin:
         scale = kin.get("prior_scale") or {}

@@ -42,7 +42,7 @@ def calibrate_path(input_path, out_dir, method: str = "auto", initial_guess=None
     opts.frames.check(dataset.cameras)  # before the solve: a typo costs no work
     if method == "auto":
         result = solve_image_level(dataset, initial_guess, replace(opts.bundle, min_corners=opts.load.min_corners),
-                                   progress)
+                                   progress, choose_arm_model=opts.arm_model == "choose")
     else:
         result = solve_pose_level(dataset, method, initial_guess, opts.handeye_method)
     result.extra = {"input": str(input_path), **result.extra}
@@ -69,12 +69,23 @@ def _first(dataset, mount: str) -> str | None:
 IMAGE_SOLVER = "image-level bundle adjustment"
 
 
-def solve_image_level(dataset, initial_guess=None, options=None, progress=None):
+def solve_image_level(dataset, initial_guess=None, options=None, progress=None, choose_arm_model: bool = False):
     """The bundle adjustment of every camera (``options``: a calibrate.bundle.BundleOptions, None:
-    its defaults); ``initial_guess`` ``(X0, Y0)`` seeds the first wrist and fixed camera."""
+    its defaults); ``initial_guess`` ``(X0, Y0)`` seeds the first wrist and fixed camera; with
+    ``choose_arm_model`` the arm's error model is chosen first by cross-validated prediction
+    (calibrate/bundle/model_choice.py; the choice and its reason in ``extra["arm_model_choice"]``)."""
     from hybrid_handeye.calibrate.bundle import BundleOptions, bundle_adjust
+    from hybrid_handeye.calibrate.bundle.model_choice import choose_model
 
     opts = options or BundleOptions()
+    choice = None
+    if choose_arm_model:
+        if progress is not None:
+            progress.line("choosing the arm's error model by cross-validated prediction")
+        choice = choose_model(dataset, opts)
+        opts = replace(opts, **choice.options())
+        if progress is not None:
+            progress.line(f"arm model: {choice.chosen}")
     initial = {}
     if initial_guess is not None:
         X0, Y0 = initial_guess
@@ -86,6 +97,8 @@ def solve_image_level(dataset, initial_guess=None, options=None, progress=None):
     res = bundle_adjust(dataset, opts, initial=initial, progress=progress)
     out = res.to_calibration_result(dataset, method="auto")
     out.extra = {"solver": IMAGE_SOLVER, **out.extra}
+    if choice is not None:
+        out.extra["arm_model_choice"] = choice.to_dict()
     out.record = bundle_record(res, dataset)
     return out
 

@@ -28,6 +28,9 @@ class SolveOptions:
     bundle: BundleOptions = field(default_factory=BundleOptions)
     handeye_method: str = DEFAULT_HANDEYE_METHOD  # OpenCV's AX = XB method for the two-step solver
     frames: FrameNames = field(default_factory=FrameNames)  # the exports' frame names
+    # the arm's error model (calibrate/bundle/model_choice.py): choose by cross-validated prediction,
+    # or one of its candidates by name (errors-in-variables: bundle.robot_error; exact: not)
+    arm_model: str = "errors-in-variables"
     report: bool = True  # also report.html, the figures and the exports
 
     @classmethod
@@ -41,14 +44,16 @@ class SolveOptions:
 
         load = LoadOptions(detector_params=parse_detector_params(getattr(args, "detector_param", None)),
                            **given("workers", "use_recorded_detections", "use_rejected_views", "min_corners"))
+        arm_model = "exact" if getattr(args, "no_robot_error", False) else getattr(args, "arm_model", None)
+        arm_model = arm_model or cls.arm_model
         bundle = BundleOptions(**given("board_mount", "refine_intrinsics", "loss", "loss_scale_px", "outlier_factor",
                                        "kinematics"),
                                check_board_scale=not getattr(args, "no_board_scale_check", False),
                                estimate_board_scale=bool(getattr(args, "estimate_board_scale", False)),
-                               robot_error=not getattr(args, "no_robot_error", False),
+                               robot_error=arm_model != "exact", pose_field=arm_model == "smooth",
                                empirical_sigma=not getattr(args, "no_empirical_sigma", False))
         return cls(load=load, bundle=bundle, frames=FrameNames.parse(getattr(args, "frame_name", None)),
-                   report=not getattr(args, "no_report", False), **given("handeye_method"))
+                   report=not getattr(args, "no_report", False), arm_model=arm_model, **given("handeye_method"))
 
 
 _CHECKS = (

@@ -35,6 +35,7 @@ from hybrid_handeye.calibrate.bundle.initialise import initialise
 from hybrid_handeye.calibrate.bundle.kinematic import kinematic_summary
 from hybrid_handeye.calibrate.bundle.noise import NoiseEstimate
 from hybrid_handeye.calibrate.bundle.options import BundleOptions
+from hybrid_handeye.calibrate.bundle.pose_field import FieldCorrection, PoseField
 from hybrid_handeye.calibrate.bundle.result import BundleResult
 from hybrid_handeye.calibrate.bundle.rounds import Rounds, run_rounds
 from hybrid_handeye.calibrate.errors import CalibrationInputError, DegenerateDataError
@@ -262,11 +263,18 @@ def _result(dataset, opts, rounds: Rounds, checked: Checked, unc: Uncertainty, k
         samples_used=len(used_samples), corner_keep={i: m for i, m in rounds.keep.items() if not flagged[i]},
         board_scale=checked.board_scale, intrinsics_check=checked.intrinsics_check,
         noise=_noise_estimate(rounds.prob, checked.sigma_px), empirical_sigma=unc.empirical,
-        kinematics=kin.info, model_covariance=unc.model_covariance, sigma_inflation=unc.inflation)
+        kinematics=kin.info, model_covariance=unc.model_covariance, sigma_inflation=unc.inflation,
+        arm_correction=_field_correction(rounds.prob))
     n_rej = sum(int((~m).sum()) for m in res.corner_keep.values())
     if n_rej:
         res.warnings.append(f"{n_rej} outlier corner(s) in {len(res.corner_keep)} view(s) were left out.")
     return res
+
+
+def _field_correction(prob) -> FieldCorrection | None:
+    if isinstance(prob.kin, PoseField) and prob.kin_estimate and prob.state.kin is not None:
+        return FieldCorrection(prob.kin, prob.state.kin.copy())
+    return None
 
 
 def _final_rms(res: BundleResult, dataset, opts, usable: np.ndarray, rounds: Rounds, P_all) -> None:

@@ -64,6 +64,7 @@ from hybrid_handeye import kinematics
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle.arm_models import choose_arm
 from hybrid_handeye.calibrate.bundle.kinematic_scale import scale_basis, scale_summary
+from hybrid_handeye.calibrate.bundle.pose_field import PoseField
 from hybrid_handeye.calibrate.bundle.robot import ArmPoseTerms, _log_so3_batch
 from hybrid_handeye.calibrate.errors import CalibrationInputError
 from hybrid_handeye.calibrate.result import sigma_of_covariance
@@ -119,6 +120,14 @@ class ArmModel:
     sigma: np.ndarray
     note: str = ""
 
+    units = "a, d: mm; alpha, theta0: deg"
+
+    def label(self, k: int) -> str:
+        return NAMES[k]
+
+    def unit(self, k: int, v: float) -> float:
+        return _unit(k, v)
+
     def sensitivities(self, samples) -> np.ndarray:
         """(S, 6, k) d prior residual / d delta at ``samples``' joints: the tool-frame
         ``[R^T dt, R^T dphi]`` of ``FK(q; DH + delta) T_flange_tcp`` against the nominal pose."""
@@ -171,7 +180,9 @@ class KinematicTerms(ArmPoseTerms):
         is ``k`` x the stated accuracy."""
         self.kin = None
         self.kin_scale = self.noise.kinematic_scale if self.noise is not None else 1.0
-        if self.eiv and self.tcp_samples and self.opts.kinematics != "off":
+        if self.eiv and self.tcp_samples and self.opts.pose_field:
+            self.kin = PoseField.of(dataset)
+        elif self.eiv and self.tcp_samples and self.opts.kinematics != "off":
             self.kin = arm_model(dataset, self.opts.kinematic_accuracy)[0]
             if self.kin is not None:
                 self.kin = dataclasses.replace(self.kin, sigma=self.kin.sigma * self.kin_scale)
@@ -318,15 +329,16 @@ def kinematic_summary(prob, mode: str, why: str) -> tuple[dict[str, np.ndarray],
     scale, scale_warning = scale_summary(basis, k_used, bool(prob.kin_estimate))
     out = {"model": prob.kin.model, "mode": mode, "applied": bool(prob.kin_estimate), "why": why,
            "model_note": prob.kin.note,
-           "prior_sigma": {NAMES[k]: _unit(k, s / k_used) for k, s in zip(prob.kin.index, prob.kin.sigma)},
+           "prior_sigma": {prob.kin.label(k): prob.kin.unit(k, s / k_used) for k, s in zip(prob.kin.index,
+                                                                                         prob.kin.sigma)},
            "prior_scale": scale, "sigma_share": {n: sigma_of_covariance(c) for n, c in shares.items()}}
     if scale_warning:
         out["warning"] = scale_warning
     if prob.kin_estimate:
         d, sd = prob.state.kin, np.sqrt(np.diag(C))
-        out["correction"] = {NAMES[k]: {"value": _unit(k, v), "sigma": _unit(k, s)}
+        out["correction"] = {prob.kin.label(k): {"value": prob.kin.unit(k, v), "sigma": prob.kin.unit(k, s)}
                              for k, v, s in zip(prob.kin.index, d, sd)}
-        out["units"] = "a, d: mm; alpha, theta0: deg"
+        out["units"] = prob.kin.units
         chi2 = float(np.sum((d / prob.kin.sigma) ** 2))
         # the corrections the data determine: the prior group's redundancy k - tr(P^-1 C) (Helmert);
         # with a right prior chi2 is about that many (chi-square), far more: the prior is too tight
@@ -350,10 +362,14 @@ def _unit(k: int, v: float) -> float:
 def initial_mode(dataset, opts) -> tuple[str, ArmModel | None, str]:
     """``(mode, model, why)`` before the solve: ``off`` (and why) when the kinematic error cannot
     be modelled, else the option's mode (``auto`` is decided after the first solve)."""
-    if opts.kinematics == "off":
-        return "off", None, "--kinematics off"
     if not opts.robot_error:
         return "off", None, "the arm's poses are taken as exact (--no-robot-error)"
+    if opts.pose_field:
+        field = PoseField.of(dataset)
+        return ("estimate", field, "--arm-model smooth") if field is not None else \
+            ("off", None, "too few arm poses for a pose field")
+    if opts.kinematics == "off":
+        return "off", None, "--kinematics off"
     model, why = arm_model(dataset, opts.kinematic_accuracy)
     if model is None:
         return "off", None, why

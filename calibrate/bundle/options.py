@@ -56,6 +56,9 @@ class BundleOptions:
     kinematics: str = "auto"
     # its prior (None: the rig file's robot.kinematic_accuracy, else a typical UR5's)
     kinematic_accuracy: KinematicAccuracy | None = None
+    # the arm's error as a smooth field over the workspace (calibrate/bundle/pose_field.py), needing no
+    # joints, in place of the DH corrections (with robot_error)
+    pose_field: bool = False
 
     def validate(self) -> None:
         if self.board_mount not in BOARD_MOUNTS:

@@ -10,6 +10,7 @@ from hybrid_handeye.calibrate.bundle.camera import project_points
 from hybrid_handeye.calibrate.bundle.convergence import BundleConvergence
 from hybrid_handeye.calibrate.bundle.noise import NoiseEstimate
 from hybrid_handeye.calibrate.bundle.options import BundleOptions
+from hybrid_handeye.calibrate.bundle.pose_field import FieldCorrection
 from hybrid_handeye.recordings.rig import CameraIntrinsics
 
 
@@ -50,14 +51,18 @@ class BundleResult:
     # (translation, rotation) the test's {ratio, limit, dof, factor} (factor 1: not inflated)
     model_covariance: dict = field(default_factory=dict)
     sigma_inflation: dict = field(default_factory=dict)
+    # the arm's estimated smooth error (calibrate/bundle/pose_field.py): applied to a reported arm pose
+    # before a view is predicted from it (None: the reported pose as it is)
+    arm_correction: FieldCorrection | None = None
 
     def T_cam_board(self, view) -> np.ndarray:
         """The estimated board pose in the view's camera."""
         Tc = self.cameras[view.camera]
+        A = view.T_base_tcp if self.arm_correction is None else self.arm_correction(view.T_base_tcp)
         if self.mounts[view.camera] == "wrist":
-            return tf.inv_T(Tc) @ tf.inv_T(view.T_base_tcp) @ self.board_poses[view.group]
+            return tf.inv_T(Tc) @ tf.inv_T(A) @ self.board_poses[view.group]
         if self.T_tcp_board is not None:
-            return tf.inv_T(Tc) @ view.T_base_tcp @ self.T_tcp_board
+            return tf.inv_T(Tc) @ A @ self.T_tcp_board
         return tf.inv_T(Tc) @ self.board_poses[view.group]
 
     def reproject(self, view, board_points: np.ndarray) -> np.ndarray:
