@@ -363,7 +363,7 @@ def initial_mode(dataset, opts) -> tuple[str, ArmModel | None, str]:
     """``(mode, model, why)`` before the solve: ``off`` (and why) when the kinematic error cannot
     be modelled, else the option's mode (``auto`` is decided after the first solve)."""
     if not opts.robot_error:
-        return "off", None, "the arm's poses are taken as exact (--no-robot-error)"
+        return "off", None, "the arm's poses are taken as exact (--no-robot-error, --arm-model exact)"
     if opts.pose_field:
         field = PoseField.of(dataset)
         return ("estimate", field, "--arm-model smooth") if field is not None else \

@@ -56,7 +56,8 @@ class PoseField:
         if not span > 1e-6:
             return None
         sigma = np.repeat(PRIOR, 9).astype(float)
-        return cls(c, span, poses, np.arange(18), sigma)
+        index = np.flatnonzero(sigma > 0)  # a zero prior holds that part of the field at zero
+        return cls(c, span, poses, index, sigma[index])
 
     def _u(self, A: np.ndarray) -> np.ndarray:
         return (A[..., :3, 3] - self.center) / self.span
