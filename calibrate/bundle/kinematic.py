@@ -362,14 +362,14 @@ def _unit(k: int, v: float) -> float:
 def initial_mode(dataset, opts) -> tuple[str, ArmModel | None, str]:
     """``(mode, model, why)`` before the solve: ``off`` (and why) when the kinematic error cannot
     be modelled, else the option's mode (``auto`` is decided after the first solve)."""
+    if opts.kinematics == "off" and not opts.pose_field:
+        return "off", None, "--kinematics off"
     if not opts.robot_error:
         return "off", None, "the arm's poses are taken as exact (--no-robot-error, --arm-model exact)"
     if opts.pose_field:
         field = PoseField.of(dataset)
         return ("estimate", field, "--arm-model smooth") if field is not None else \
             ("off", None, "too few arm poses for a pose field")
-    if opts.kinematics == "off":
-        return "off", None, "--kinematics off"
     model, why = arm_model(dataset, opts.kinematic_accuracy)
     if model is None:
         return "off", None, why
