@@ -123,6 +123,13 @@ def test_a_smooth_arm_error_is_modelled_by_the_pose_field_and_chosen(smooth_arm)
     assert smooth.noise.robot_translation_mm < 0.2 < eiv.noise.robot_translation_mm  # 0.05 mm per axis injected
     assert smooth.kinematics["model"] == "pose field" and smooth.kinematics["applied"]
     assert smooth.arm_correction is not None and eiv.arm_correction is None
+    # the field as calibration.yaml holds it corrects a reported pose as the result does
+    from hybrid_handeye.calibrate.bundle.pose_field import correction_of
+
+    again = correction_of(smooth.to_calibration_result(ds).extra["robot_kinematics"])
+    A = ds.views[0].T_base_tcp
+    np.testing.assert_allclose(again(A), smooth.arm_correction(A), atol=1e-12)
+    assert correction_of(eiv.kinematics) is None
     c = choose_model(ds, opts)
     assert c.chosen == "smooth", c
 

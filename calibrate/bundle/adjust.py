@@ -177,6 +177,8 @@ def kinematic_share(rounds: Rounds, warnings: list) -> KinematicShare:
     warnings += [info["warning"]] if "warning" in info else []
     if kin.uncorrected is not None and prob.kin_estimate:
         info["uncorrected"] = {n: T.tolist() for n, T in kin.uncorrected.items() if n in prob.state.cams}
+    if isinstance(prob.kin, PoseField):  # its frame: what a reader needs to apply it (pose_field.correction_of)
+        info["field"] = {"center_m": [float(v) for v in prob.kin.center], "span_m": float(prob.kin.span)}
     return KinematicShare(shares, seen, info)
 
 

@@ -100,3 +100,16 @@ class FieldCorrection:
 
     def __call__(self, A: np.ndarray) -> np.ndarray:
         return self.field.correct(A, self.delta)
+
+
+def correction_of(kinematics: dict) -> FieldCorrection | None:
+    """The field a result's ``robot_kinematics`` section holds (calibration.yaml; None: no pose
+    field estimated), to correct reported arm poses with before predicting views from them."""
+    if not kinematics or kinematics.get("model") != "pose field" or not kinematics.get("applied"):
+        return None
+    frame, corr = kinematics["field"], kinematics["correction"]
+    index = np.array([NAMES.index(n) for n in corr])
+    delta = np.array([corr[n]["value"] * (1e-3 if k < 9 else np.pi / 180) for n, k in zip(corr, index)])
+    field = PoseField(np.asarray(frame["center_m"], dtype=float), float(frame["span_m"]), {}, index,
+                      np.zeros(len(index)))
+    return FieldCorrection(field, delta)
