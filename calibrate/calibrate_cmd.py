@@ -276,8 +276,9 @@ def summary(result, written: Path) -> str:
     kin = result.extra.get("robot_kinematics") or {}
     if kin:
         scale = kin.get("prior_scale") or {}
-        terms = "the pose field" if kin.get("model") == "pose field" else "DH corrections"
-        what = ((f"estimated ({terms}" + (f", prior {scale['factor']:.2f}x robot.kinematic_accuracy"
+        field = kin.get("model") == "pose field"
+        terms, prior = ("the pose field", "its prior") if field else ("DH corrections", "robot.kinematic_accuracy")
+        what = ((f"estimated ({terms}" + (f", prior {scale['factor']:.2f}x {prior}"
                                           if scale.get("estimated") else "") + ")") if kin.get("applied") else
                 "in the 1-sigma, not estimated" if kin.get("mode") not in (None, "off") else "not modelled")
         lines.append(f"  robot kinematics: {what}" + (f", through {kin['model_note']}" if kin.get("model_note") else "")

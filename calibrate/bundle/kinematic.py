@@ -332,7 +332,7 @@ def kinematic_summary(prob, mode: str, why: str) -> tuple[dict[str, np.ndarray],
            "prior_sigma": {prob.kin.label(k): prob.kin.unit(k, s / k_used) for k, s in zip(prob.kin.index,
                                                                                          prob.kin.sigma)},
            "prior_scale": scale, "sigma_share": {n: sigma_of_covariance(c) for n, c in shares.items()}}
-    if scale_warning:
+    if scale_warning and not isinstance(prob.kin, PoseField):  # the field's prior is no setting of the arm's
         out["warning"] = scale_warning
     if prob.kin_estimate:
         d, sd = prob.state.kin, np.sqrt(np.diag(C))
