@@ -46,7 +46,7 @@ def calibrate_path(input_path, out_dir, method: str = "auto", initial_guess=None
         dataset, split = _hold_out(dataset, opts, progress)
     if method == "auto":
         result = solve_image_level(dataset, initial_guess, replace(opts.bundle, min_corners=opts.load.min_corners),
-                                   progress)
+                                   progress, choose_arm_model=opts.arm_model == "choose")
     else:
         result = solve_pose_level(dataset, method, initial_guess, opts.handeye_method)
     result.extra = {"input": str(input_path), **result.extra}
@@ -90,13 +90,24 @@ def _first(dataset, mount: str) -> str | None:
 IMAGE_SOLVER = "image-level bundle adjustment"
 
 
-def solve_image_level(dataset, initial_guess=None, options=None, progress=None):
+def solve_image_level(dataset, initial_guess=None, options=None, progress=None, choose_arm_model: bool = False):
     """The bundle adjustment of every camera (``options``: a calibrate.bundle.BundleOptions, None:
-    its defaults); ``initial_guess`` ``(X0, Y0)`` seeds the first wrist and fixed camera."""
+    its defaults); ``initial_guess`` ``(X0, Y0)`` seeds the first wrist and fixed camera; with
+    ``choose_arm_model`` the arm's error model is chosen first by cross-validated prediction
+    (calibrate/bundle/model_choice.py; the choice and its reason in ``extra["arm_model_choice"]``)."""
     from hybrid_handeye.calibrate.bundle import BundleOptions, bundle_adjust
+    from hybrid_handeye.calibrate.bundle.model_choice import choose_model
     from hybrid_handeye.calibrate.result import deploy_with_reported_poses
 
     opts = options or BundleOptions()
+    choice = None
+    if choose_arm_model:
+        if progress is not None:
+            progress.line("choosing the arm's error model by cross-validated prediction")
+        choice = choose_model(dataset, opts)
+        opts = replace(opts, **choice.options())
+        if progress is not None:
+            progress.line(f"arm model: {choice.chosen}")
     initial = {}
     if initial_guess is not None:
         X0, Y0 = initial_guess
@@ -108,6 +119,8 @@ def solve_image_level(dataset, initial_guess=None, options=None, progress=None):
     res = bundle_adjust(dataset, opts, initial=initial, progress=progress)
     out = res.to_calibration_result(dataset, method="auto")
     out.extra = {"solver": IMAGE_SOLVER, **out.extra}
+    if choice is not None:
+        out.extra["arm_model_choice"] = choice.to_dict()
     out.record = bundle_record(res, dataset)
     deploy_with_reported_poses(out)  # matrix: the transforms that go with the controller's reported poses
     return out
@@ -123,22 +136,17 @@ def bundle_record(res, dataset):
                            corner_index=proj[i][0] if i in proj else None,
                            reprojected_px=proj[i][1] if i in proj else None)
                   for i, (v, rms, flag) in enumerate(zip(dataset.views, res.view_rms, res.view_flagged)))
-    c = res.convergence or {}
-
-    def num(key, kind=float):
-        return kind(c[key]) if c.get(key) is not None else None
-
-    conv = Convergence(costs=tuple(float(v) for v in c.get("cost_history") or ()), iterations=num("iterations", int),
-                       rounds=num("rounds", int), converged=num("converged", bool),
-                       initial_rms_px=num("initial_rms_px"), final_rms_px=num("final_rms_px"),
-                       seconds=num("seconds"), round_iterations=tuple(int(n) for n in c.get("round_iterations") or ()))
+    c, nz = res.convergence, res.noise
+    conv = Convergence(costs=c.cost_history, iterations=c.iterations, rounds=c.rounds, converged=c.converged,
+                       initial_rms_px=c.initial_rms_px, final_rms_px=c.final_rms_px, seconds=c.seconds,
+                       round_iterations=c.round_iterations)
+    noise = {"corner_px": float(res.sigma_px)}
+    if nz is not None and nz.robot_translation_mm is not None:
+        noise.update(robot_translation_mm=nz.robot_translation_mm, robot_rotation_deg=nz.robot_rotation_deg)
     return SolveRecord(solver=IMAGE_SOLVER, board_poses={int(g): np.asarray(T, dtype=float)
                                                          for g, T in res.board_poses.items()},
                        T_tcp_board=None if res.T_tcp_board is None else np.asarray(res.T_tcp_board, dtype=float),
-                       views=views, noise={"corner_px": float(res.sigma_px),
-                                           **{k: float(v) for k, v in res.noise.items()
-                                              if k in ("robot_translation_mm", "robot_rotation_deg")}},
-                       convergence=conv)
+                       views=views, noise=noise, convergence=conv)
 
 
 def pnp_pose_data(dataset, wrist: str | None = None, fixed: str | None = None):

@@ -64,6 +64,7 @@ from hybrid_handeye import kinematics
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle.arm_models import choose_arm
 from hybrid_handeye.calibrate.bundle.kinematic_scale import scale_basis, scale_summary
+from hybrid_handeye.calibrate.bundle.pose_field import PoseField
 from hybrid_handeye.calibrate.bundle.robot import ArmPoseTerms, _log_so3_batch
 from hybrid_handeye.calibrate.errors import CalibrationInputError
 from hybrid_handeye.calibrate.result import sigma_of_covariance
@@ -119,6 +120,14 @@ class ArmModel:
     sigma: np.ndarray
     note: str = ""
 
+    units = "a, d: mm; alpha, theta0: deg"
+
+    def label(self, k: int) -> str:
+        return NAMES[k]
+
+    def unit(self, k: int, v: float) -> float:
+        return _unit(k, v)
+
     def sensitivities(self, samples) -> np.ndarray:
         """(S, 6, k) d prior residual / d delta at ``samples``' joints: the tool-frame
         ``[R^T dt, R^T dphi]`` of ``FK(q; DH + delta) T_flange_tcp`` against the nominal pose."""
@@ -167,11 +176,13 @@ class KinematicTerms(ArmPoseTerms):
     the arm-pose terms). ``State.kin`` holds ``delta`` when it is estimated (None: not)."""
 
     def _kin_init(self, dataset, state) -> None:
-        """``noise[3]`` (when given): the scale ``k`` of the prior (kinematic_scale.py); ``kin.sigma``
+        """``noise.kinematic_scale``: the scale ``k`` of the prior (kinematic_scale.py); ``kin.sigma``
         is ``k`` x the stated accuracy."""
         self.kin = None
-        self.kin_scale = float(self.noise[3]) if self.noise is not None and len(self.noise) > 3 else 1.0
-        if self.eiv and self.tcp_samples and self.opts.kinematics != "off":
+        self.kin_scale = self.noise.kinematic_scale if self.noise is not None else 1.0
+        if self.eiv and self.tcp_samples and self.opts.pose_field:
+            self.kin = PoseField.of(dataset)
+        elif self.eiv and self.tcp_samples and self.opts.kinematics != "off":
             self.kin = arm_model(dataset, self.opts.kinematic_accuracy)[0]
             if self.kin is not None:
                 self.kin = dataclasses.replace(self.kin, sigma=self.kin.sigma * self.kin_scale)
@@ -188,7 +199,7 @@ class KinematicTerms(ArmPoseTerms):
         return out
 
     def kin_prior_weights(self) -> np.ndarray:
-        return (self.noise[0] / self.kin.sigma) ** 2
+        return (self.noise.pixel_px / self.kin.sigma) ** 2
 
     def kin_cost(self, st) -> float:
         if not self.kin_estimate:
@@ -236,7 +247,7 @@ class KinematicTerms(ArmPoseTerms):
         posterior when estimated, else its prior)."""
         Hb, Hdd, _ = self._border(with_gradient=False)
         Y = np.column_stack([normal.solve(Hb[:, c]) for c in range(Hb.shape[1])])
-        info = (Hdd - Hb.T @ Y) / self.noise[0] ** 2
+        info = (Hdd - Hb.T @ Y) / self.noise.pixel_px ** 2
         info = 0.5 * (info + info.T)
         prior = np.diag(self.kin.sigma ** 2)
         C = np.linalg.inv(info + np.diag(1.0 / self.kin.sigma ** 2)) if self.kin_estimate else prior
@@ -260,19 +271,19 @@ class KinematicTerms(ArmPoseTerms):
         Yb = np.array([Y[self.tcp_off[s_]:self.tcp_off[s_] + 6] for s_ in self.tcp_samples])
         M = Yb + Jinv @ self.kin_L  # (S, 6, k)
         self._vc = (Cb + M @ Cd[None] @ np.swapaxes(M, 1, 2), ss, n)
-        basis = scale_basis(self.state.kin, self.kin.sigma, D / self.noise[0] ** 2, self.kin_scale)
+        basis = scale_basis(self.state.kin, self.kin.sigma, D / self.noise.pixel_px ** 2, self.kin_scale)
         try:
             return self._with_scale(super().variance_components(), 1.0 if basis.k is None else basis.k)
         finally:
             self._vc = (Cb, ss, n)
 
     def _with_scale(self, est, k: float):
-        """The robot's variance components with the prior's scale ``k`` appended (its share of
-        the pixels' information is 1: it never counts as pinned)."""
+        """The robot's variance components (a NoiseLevels) with the prior's scale ``k`` (its share
+        of the pixels' information is 1: it never counts as pinned)."""
         if est is None:
             return None
         self.vc_share = (*self.vc_share[:3], 1.0)
-        return (*est, float(k))
+        return dataclasses.replace(est, kinematic_scale=float(k))
 
 
 # ---------------------------------------------------------------------------------------------- after a solve
@@ -318,15 +329,16 @@ def kinematic_summary(prob, mode: str, why: str) -> tuple[dict[str, np.ndarray],
     scale, scale_warning = scale_summary(basis, k_used, bool(prob.kin_estimate))
     out = {"model": prob.kin.model, "mode": mode, "applied": bool(prob.kin_estimate), "why": why,
            "model_note": prob.kin.note,
-           "prior_sigma": {NAMES[k]: _unit(k, s / k_used) for k, s in zip(prob.kin.index, prob.kin.sigma)},
+           "prior_sigma": {prob.kin.label(k): prob.kin.unit(k, s / k_used) for k, s in zip(prob.kin.index,
+                                                                                         prob.kin.sigma)},
            "prior_scale": scale, "sigma_share": {n: sigma_of_covariance(c) for n, c in shares.items()}}
-    if scale_warning:
+    if scale_warning and not isinstance(prob.kin, PoseField):  # the field's prior is no setting of the arm's
         out["warning"] = scale_warning
     if prob.kin_estimate:
         d, sd = prob.state.kin, np.sqrt(np.diag(C))
-        out["correction"] = {NAMES[k]: {"value": _unit(k, v), "sigma": _unit(k, s)}
+        out["correction"] = {prob.kin.label(k): {"value": prob.kin.unit(k, v), "sigma": prob.kin.unit(k, s)}
                              for k, v, s in zip(prob.kin.index, d, sd)}
-        out["units"] = "a, d: mm; alpha, theta0: deg"
+        out["units"] = prob.kin.units
         chi2 = float(np.sum((d / prob.kin.sigma) ** 2))
         # the corrections the data determine: the prior group's redundancy k - tr(P^-1 C) (Helmert);
         # with a right prior chi2 is about that many (chi-square), far more: the prior is too tight
@@ -350,10 +362,14 @@ def _unit(k: int, v: float) -> float:
 def initial_mode(dataset, opts) -> tuple[str, ArmModel | None, str]:
     """``(mode, model, why)`` before the solve: ``off`` (and why) when the kinematic error cannot
     be modelled, else the option's mode (``auto`` is decided after the first solve)."""
-    if opts.kinematics == "off":
+    if opts.kinematics == "off" and not opts.pose_field:
         return "off", None, "--kinematics off"
     if not opts.robot_error:
-        return "off", None, "the arm's poses are taken as exact (--no-robot-error)"
+        return "off", None, "the arm's poses are taken as exact (--no-robot-error, --arm-model exact)"
+    if opts.pose_field:
+        field = PoseField.of(dataset)
+        return ("estimate", field, "--arm-model smooth") if field is not None else \
+            ("off", None, "too few arm poses for a pose field")
     model, why = arm_model(dataset, opts.kinematic_accuracy)
     if model is None:
         return "off", None, why

@@ -7,7 +7,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle.camera import project_points
+from hybrid_handeye.calibrate.bundle.convergence import BundleConvergence
+from hybrid_handeye.calibrate.bundle.noise import NoiseEstimate
 from hybrid_handeye.calibrate.bundle.options import BundleOptions
+from hybrid_handeye.calibrate.bundle.pose_field import FieldCorrection
 from hybrid_handeye.recordings.rig import CameraIntrinsics
 
 
@@ -25,7 +28,7 @@ class BundleResult:
     view_flagged: np.ndarray  # per dataset view: flagged as an outlier (excluded when exclude_outliers)
     camera_rms: dict[str, float]  # RMS over the camera's inlier corners (px)
     sigma_px: float  # estimated corner noise (px), the covariance's scale
-    convergence: dict
+    convergence: BundleConvergence
     options: BundleOptions
     warnings: list[str] = field(default_factory=list)
     initial: dict[str, np.ndarray] = field(default_factory=dict)  # initial camera poses
@@ -35,9 +38,9 @@ class BundleResult:
     board_scale: dict | None = None
     # fixed intrinsics: what refining them would change, per camera (_intrinsics_check)
     intrinsics_check: dict = field(default_factory=dict)
-    # the noise levels the covariance rests on: pixel_px and, with the robot's error modelled,
-    # robot_translation_mm and robot_rotation_deg (estimated from the data)
-    noise: dict = field(default_factory=dict)
+    # the noise levels the covariance rests on: the corners' and, with the robot's error modelled,
+    # the arm's per tool axis (estimated from the data)
+    noise: NoiseEstimate | None = None
     # per camera: the empirical 1-sigma {translation_mm, rotation_deg, method, units} (jackknife)
     empirical_sigma: dict = field(default_factory=dict)
     # the robot's kinematic error (calibrate/bundle/kinematic.py): mode, applied, why, prior, the
@@ -52,14 +55,18 @@ class BundleResult:
     # solution; the views the solve used through its own state (estimated arm poses, kinematic
     # corrections), the excluded ones through the arm's reported pose. The report draws these.
     view_reprojected: dict = field(default_factory=dict)
+    # the arm's estimated smooth error (calibrate/bundle/pose_field.py): applied to a reported arm pose
+    # before a view is predicted from it (None: the reported pose as it is)
+    arm_correction: FieldCorrection | None = None
 
     def T_cam_board(self, view) -> np.ndarray:
         """The estimated board pose in the view's camera."""
         Tc = self.cameras[view.camera]
+        A = view.T_base_tcp if self.arm_correction is None else self.arm_correction(view.T_base_tcp)
         if self.mounts[view.camera] == "wrist":
-            return tf.inv_T(Tc) @ tf.inv_T(view.T_base_tcp) @ self.board_poses[view.group]
+            return tf.inv_T(Tc) @ tf.inv_T(A) @ self.board_poses[view.group]
         if self.T_tcp_board is not None:
-            return tf.inv_T(Tc) @ view.T_base_tcp @ self.T_tcp_board
+            return tf.inv_T(Tc) @ A @ self.T_tcp_board
         return tf.inv_T(Tc) @ self.board_poses[view.group]
 
     def reproject(self, view, board_points: np.ndarray) -> np.ndarray:
@@ -115,11 +122,11 @@ class BundleResult:
             "loss": self.options.loss,
             "reprojection_rms_px": {k: float(v) for k, v in self.camera_rms.items()},
             "pixel_noise_px": float(self.sigma_px),
-            "noise": dict(self.noise),
+            "noise": self.noise.to_dict() if self.noise is not None else {},
             "outlier_views": [d for d in views if d["outlier"]],
             "view_residuals": views,
             "board_poses": boards,
-            "convergence": self.convergence,
+            "convergence": self.convergence.to_dict(),
             "robot_kinematics": dict(self.kinematics),
         }
         if self.board_scale is not None:
