@@ -25,7 +25,8 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-from hybrid_handeye.calibrate.export import EXPORT_FILES, KINEMATICS_FILE
+from hybrid_handeye.calibrate.export import EXPORT_FILES
+from hybrid_handeye.calibrate.export_ros2 import KINEMATICS_FILE
 from hybrid_handeye.calibrate.report_html import REPORT_FILES
 from hybrid_handeye.recordings.calibration_file import CALIBRATION_FILE
 
