@@ -263,13 +263,13 @@ def verdict_lines(result) -> list[str]:
     return [f"verdict: {v['answer'].upper()}"] + [f"  {r}" for r in v["reasons"]]
 
 
-def deploy_line(result, written: Path) -> str:
-    """Which transform to deploy and where it went."""
+def deploy_line(result, written: Path | None) -> str:
+    """Which transform to deploy and where it went (``written`` None: nothing written yet)."""
     from hybrid_handeye.calibrate.export import EXPORT_FILES
 
     names = ", ".join(f"T_{c.parent}_{n}" for n, c in result.cameras.items())
-    exports = [n for n in EXPORT_FILES if (written.parent / n).exists()]
-    line = f"deploy: each camera's matrix ({names}) in {written}" + (
+    exports = [n for n in EXPORT_FILES if (written.parent / n).exists()] if written is not None else []
+    line = f"deploy: each camera's matrix ({names})" + (f" in {written}" if written is not None else "") + (
         f", the same in {', '.join(exports)} beside it" if exports else "")
     if any(c.T_physical is not None for c in result.cameras.values()):
         line += ("; they go with the TCP poses the controller reports (the physical transforms beside them need "
