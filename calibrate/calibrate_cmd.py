@@ -26,7 +26,11 @@ def add_arguments(parser) -> None:
                         help="no progress on stderr (board detection per view, solver iterations); the summary "
                              "is printed")
     parser.add_argument("--no-report", action="store_true",
-                        help="write only calibration.yaml (no report.html, figures or exports)")
+                        help="write only calibration.yaml (no report.html, figures or exports; with --force an "
+                             "earlier result's report and exports are removed, as they would describe it)")
+    parser.add_argument("--force", action="store_true",
+                        help="replace an earlier result in --out (its calibration.yaml, report and exports, swapped "
+                             "only once the new result is complete; other files are left alone)")
     parser.add_argument("--frame-name", action="append", default=[], metavar="OURS=THEIRS",
                         help="frame name to use in the ROS 2 / URDF exports, e.g. tcp=tool0 (repeatable; the "
                              "defaults are the contract's names tcp, base and the camera names)")
@@ -74,7 +78,8 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     from hybrid_handeye.calibrate.errors import CalibrationInputError
-    from hybrid_handeye.calibrate.result import load_initial_guess, write_calibration_yaml
+    from hybrid_handeye.calibrate.output import claim_output, earlier_result, refuse_earlier_result
+    from hybrid_handeye.calibrate.result import load_initial_guess
     from hybrid_handeye.calibrate.solve_options import SolveOptions
 
     path = Path(args.input)
@@ -85,7 +90,28 @@ def run(args) -> int:
     if not path.exists():
         raise CalibrationInputError(f"{path} does not exist. INPUT must be an .mcap recording made by 'handeye "
                                     "acquire', a pose table .csv or a capture folder.")
+    if not (suffix in (".csv", ".mcap") or path.is_dir()):
+        raise CalibrationInputError(
+            f"{path}: unknown input type '{path.suffix or '(no extension)'}'. INPUT must be an .mcap recording, "
+            "a pose table .csv or a capture folder (a directory with rig.yaml, samples.csv and images/).")
     check_output_dir(out_dir)
+    refuse_earlier_result(out_dir, bool(getattr(args, "force", False)))
+    gone = [n for n in earlier_result(out_dir) if n != "calibration.yaml"]
+    if gone and not options.report:
+        print(f"--no-report: the earlier result's {', '.join(gone)} in {out_dir} will be removed once the new "
+              "calibration.yaml is in, as they describe the earlier result.")
+    with claim_output(out_dir):
+        result, report = _solve_into(path, suffix, out_dir, args, options, guess)
+    print(summary(result, out_dir / "calibration.yaml"))
+    if report is not None:
+        print(f"  report: {report}")
+    return 0
+
+
+def _solve_into(path: Path, suffix: str, out_dir: Path, args, options, guess):
+    """Solve ``path`` and write the result into ``out_dir``; returns it and the report's path (or None)."""
+    from hybrid_handeye.calibrate.result import write_calibration_yaml
+
     report = None
     if suffix == ".csv" and not path.is_dir():
         from hybrid_handeye.calibrate.output import staged_output
@@ -99,8 +125,7 @@ def run(args) -> int:
                     report = out_dir / "report.html"
         except OSError as exc:
             raise _out_error(out_dir, exc) from None
-        written = out_dir / "calibration.yaml"
-    elif suffix == ".mcap" or path.is_dir():
+    else:  # an .mcap recording or a capture folder
         from hybrid_handeye.calibrate import pipeline
         from hybrid_handeye.calibrate.progress import Progress
 
@@ -110,17 +135,9 @@ def run(args) -> int:
                                              progress=progress)
         finally:
             progress.finish()
-        written = out_dir / "calibration.yaml"
         if (out_dir / "report.html").exists() and options.report:
             report = out_dir / "report.html"
-    else:
-        raise CalibrationInputError(
-            f"{path}: unknown input type '{path.suffix or '(no extension)'}'. INPUT must be an .mcap recording, "
-            "a pose table .csv or a capture folder (a directory with rig.yaml, samples.csv and images/).")
-    print(summary(result, written))
-    if report is not None:
-        print(f"  report: {report}")
-    return 0
+    return result, report
 
 
 IMAGE_OPTIONS = ("refine_intrinsics", "board_mount", "workers", "detector_param", "use_recorded_detections",

@@ -8,8 +8,6 @@ import argparse
 import re
 from datetime import UTC, datetime
 
-from hybrid_handeye.recordings.model import group_number
-
 MAX_PROBLEMS = 40
 
 
@@ -60,6 +58,8 @@ def _fmt(v, spec: str) -> str:
 
 
 def summary(rec, limit: int | None = MAX_PROBLEMS) -> str:
+    from hybrid_handeye.recordings.model import group_number  # imports numpy: not at the parser's start-up
+
     meta = rec.meta
     samples = rec.samples(load_images=False)
     events = rec.events

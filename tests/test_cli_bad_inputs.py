@@ -119,7 +119,7 @@ def test_non_utf8_comment_is_harmless_and_non_utf8_data_names_the_line(table, tm
     bad = tmp_path / "latin1b.csv"
     rows[3] = rows[3].replace(",", ",\xb5", 1)
     bad.write_bytes((hdr + "\n" + "\n".join(rows) + "\n").encode("latin-1"))
-    rc, _, err = _calibrate(capsys, bad, "--out", tmp_path / "o")
+    rc, _, err = _calibrate(capsys, bad, "--out", tmp_path / "o2")
     assert rc == 2 and "latin1b.csv, line 5" in err and "UTF-8" in err
 
 

@@ -20,16 +20,77 @@ def _method(out):
     return yaml.safe_load((out / "calibration.yaml").read_text())["method"]
 
 
-def test_a_no_report_run_leaves_no_older_report_or_export_beside_the_new_result(csv, tmp_path):
+def _tree(out):
+    return {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+
+
+def test_calibrate_into_a_folder_with_an_earlier_result_exits_2_and_changes_nothing(csv, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["calibrate", str(csv), "--out", str(out)]) == 0
+    before = _tree(out)
+    capsys.readouterr()
+    assert main(["calibrate", str(csv), "--out", str(out), "--method", "closed-form"]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert f"--out {out} already holds an earlier result" in err and "--force" in err and "calibration.yaml" in err
+    assert _tree(out) == before and _method(out) == "auto"
+
+
+def test_force_replaces_the_result_and_leaves_the_users_own_files(csv, tmp_path):
+    out = tmp_path / "out"
+    assert main(["calibrate", str(csv), "--out", str(out)]) == 0
+    (out / "report_files" / "my_notes.txt").write_text("mine, beside the figures")
+    (out / "notes.txt").write_text("mine")
+    old_figures = sorted(p.name for p in (out / "report_files").glob("*.png"))
+    assert old_figures
+    assert main(["calibrate", str(csv), "--out", str(out), "--method", "closed-form", "--force"]) == 0
+    assert _method(out) == "closed-form"
+    assert (out / "report_files" / "my_notes.txt").read_text() == "mine, beside the figures"
+    assert (out / "notes.txt").read_text() == "mine"
+    assert (out / "report.html").exists() and sorted(p.name for p in (out / "report_files").glob("*.png"))
+
+
+def test_a_no_report_run_leaves_no_older_report_or_export_beside_the_new_result(csv, tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["calibrate", str(csv), "--out", str(out)]) == 0
     assert (out / "report.html").exists() and (out / "ros2_static_tf.sh").exists() and (out / "report_files").is_dir()
     assert _method(out) == "auto"
     (out / "notes.txt").write_text("mine")
-    assert main(["calibrate", str(csv), "--out", str(out), "--method", "closed-form", "--no-report"]) == 0
+    capsys.readouterr()
+    assert main(["calibrate", str(csv), "--out", str(out), "--method", "closed-form", "--no-report", "--force"]) == 0
+    said = " ".join(capsys.readouterr().out.split())
+    assert "--no-report: the earlier result's" in said and "report.html" in said and "will be removed" in said
     assert _method(out) == "closed-form"
     left = sorted(p.name for p in out.iterdir())
-    assert left == ["calibration.yaml", "notes.txt"], left  # old report, figures and exports gone
+    assert left == [".handeye-result", "calibration.yaml", "notes.txt"], left  # old report, figures and exports gone
+
+
+def test_a_second_run_into_a_folder_in_use_is_refused_and_a_stale_lock_is_taken_over(csv, tmp_path, capsys):
+    import subprocess
+    import sys
+
+    from hybrid_handeye.calibrate.output import LOCK
+
+    out = tmp_path / "out"
+    out.mkdir()
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)"])
+    try:
+        (out / LOCK).write_text(f"{holder.pid}\n")
+        assert main(["calibrate", str(csv), "--out", str(out)]) == 2
+        err = " ".join(capsys.readouterr().err.split())
+        assert f"--out {out} is in use" in err and f"process {holder.pid}" in err and "Wait for it" in err
+        assert not (out / "calibration.yaml").exists() and (out / LOCK).exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    # the holder is gone (a killed run): its lock no longer stops a run, and is cleared after it
+    assert main(["calibrate", str(csv), "--out", str(out)]) == 0
+    assert (out / "calibration.yaml").exists() and not (out / LOCK).exists()
+
+
+def test_a_refused_run_creates_no_folder(csv, tmp_path):
+    out = tmp_path / "new" / "out"
+    assert main(["calibrate", str(csv), "--out", str(out), "--initial-guess", str(tmp_path / "missing.yaml")]) == 2
+    assert not out.exists()
 
 
 def test_an_interrupted_report_leaves_the_older_result_whole(csv, tmp_path, monkeypatch):
@@ -43,7 +104,7 @@ def test_an_interrupted_report_leaves_the_older_result_whole(csv, tmp_path, monk
     from hybrid_handeye.calibrate import report
 
     monkeypatch.setattr(report, "write_pose_report", interrupted)
-    assert main(["calibrate", str(csv), "--out", str(out), "--method", "closed-form"]) == 130
+    assert main(["calibrate", str(csv), "--out", str(out), "--method", "closed-form", "--force"]) == 130
     after = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     assert after == before and _method(out) == "auto"
     assert not list(out.glob(STAGE_PREFIX + "*"))
@@ -61,7 +122,7 @@ def test_staged_output_swaps_in_whole_and_drops_on_error(tmp_path):
     assert (out / "calibration.yaml").read_text() == "old" and (out / "report.html").exists()
     with staged_output(out) as stage:
         (stage / "calibration.yaml").write_text("new")
-    assert sorted(p.name for p in out.iterdir()) == ["calibration.yaml", "demo.mcap"]
+    assert sorted(p.name for p in out.iterdir()) == [".handeye-result", "calibration.yaml", "demo.mcap"]
     assert (out / "calibration.yaml").read_text() == "new" and (out / "demo.mcap").read_bytes() == b"recording"
 
 

@@ -29,7 +29,6 @@ import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle.problem import Problem
 from hybrid_handeye.calibrate.result import sigma_of_covariance
-from scipy.stats import chi2
 
 MAX_UNITS = 8  # jackknife units (groups or sample blocks)
 MIN_UNITS = 5
@@ -101,6 +100,8 @@ def inflation_factors(J: np.ndarray, S: np.ndarray, K: int) -> dict:
     """The test of the module docstring for a jackknife covariance ``J`` (``K`` units) against the
     model's ``S`` (6x6 each): per block ``{ratio: tr J / tr S, limit: its 1 - ALPHA quantile,
     dof: nu, factor: ratio when above limit else 1}``."""
+    from scipy.special import gammaincinv  # chi2.ppf(q, nu) = 2 gammaincinv(nu / 2, q): scipy.stats costs seconds
+
     out = {}
     for name, b in BLOCKS:
         lam = np.clip(np.linalg.eigvalsh(S[b, b]), 0.0, None)
@@ -108,7 +109,7 @@ def inflation_factors(J: np.ndarray, S: np.ndarray, K: int) -> dict:
         if not tr_s > 0:
             continue
         nu = (K - 1) * tr_s ** 2 / float(np.sum(lam ** 2))
-        ratio, limit = float(np.trace(J[b, b])) / tr_s, float(chi2.ppf(1 - ALPHA, nu) / nu)
+        ratio, limit = float(np.trace(J[b, b])) / tr_s, float(2.0 * gammaincinv(nu / 2.0, 1 - ALPHA) / nu)
         out[name] = {"ratio": ratio, "limit": limit, "dof": nu, "factor": ratio if ratio > limit else 1.0}
     return out
 

@@ -48,11 +48,23 @@ The fault vocabulary and the safety words are the simulated robot's
 
 from __future__ import annotations
 
-from hybrid_handeye.drivers.sim.controller.process import ServerProcess
-from hybrid_handeye.drivers.sim.controller.protocol import DASHBOARD_PORT, RTDE_PORT
-from hybrid_handeye.drivers.sim.controller.server import HOST, RTDEServer
-from hybrid_handeye.drivers.sim.controller.sources import StaticState, robot_state_source
-from hybrid_handeye.drivers.sim.faults import FAULTS
+import importlib
+
+# Loaded on first use (PEP 562), so that ``handeye --help``, which imports this package's
+# ``command`` module for the sim-robot parser, does not start the whole emulator.
+_EXPORTS = {"ServerProcess": "process", "DASHBOARD_PORT": "protocol", "RTDE_PORT": "protocol", "HOST": "server",
+            "RTDEServer": "server", "StaticState": "sources", "robot_state_source": "sources"}
+
+
+def __getattr__(name: str):
+    if name == "FAULTS":
+        from hybrid_handeye.drivers.sim.faults import FAULTS
+
+        return FAULTS
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = ["DASHBOARD_PORT", "FAULTS", "HOST", "RTDE_PORT", "RTDEServer", "ServerProcess", "StaticState",
            "robot_state_source"]
