@@ -23,6 +23,11 @@ from hybrid_handeye.recordings.model import CameraView, Event, Sample, SessionMe
 IMAGE_FORMATS = ("png", "jpeg")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 JPEG_MAGIC = b"\xff\xd8\xff"
+# The lossless images: deflate's run-length strategy after libpng's Average filter. A camera
+# frame's sensor noise defeats deflate's long string matching, so zlib's levels pay for matches
+# that are not there: on a 1280x720 render this is about 4x faster than level 3 and 10 % smaller
+# (benchmarks/bench_png_level.py, docs/BENCHMARKS.md). An int png_compression is a plain zlib level.
+PNG_COMPRESSION: int | None = None
 CHUNK_SIZE = 8 * 1024 * 1024  # a sample normally fits in one chunk; flush() closes it anyway
 
 
@@ -34,13 +39,26 @@ def sniff_image_format(data: bytes) -> str | None:
     return None
 
 
+def png_params(png_compression: int | None = PNG_COMPRESSION) -> list[int]:
+    """OpenCV's PNG options: None the recordings' encoding (see :data:`PNG_COMPRESSION`), an int
+    that zlib level with libpng's default filters."""
+    import cv2
+
+    if png_compression is not None:
+        return [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)]
+    params = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+    if hasattr(cv2, "IMWRITE_PNG_FILTER"):  # OpenCV 4.11+
+        params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_AVG]
+    return params
+
+
 def encode_image(image: np.ndarray, image_format: str = "png", jpeg_quality: int = 95,
-                 png_compression: int = 3) -> bytes:
+                 png_compression: int | None = PNG_COMPRESSION) -> bytes:
     """An HxW or HxWx3 (BGR) uint8/uint16 image as PNG (lossless) or JPEG bytes."""
     import cv2
 
     if image_format == "png":
-        ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)])
+        ok, buf = cv2.imencode(".png", image, png_params(png_compression))
     elif image_format == "jpeg":
         ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
     else:
@@ -88,7 +106,7 @@ class RecordingWriter:
     """
 
     def __init__(self, path, meta: SessionMeta, image_format: str = "png", jpeg_quality: int = 95, *,
-                 overwrite: bool = False, png_compression: int = 3):
+                 overwrite: bool = False, png_compression: int | None = PNG_COMPRESSION):
         self._setup(image_format, jpeg_quality, png_compression)
         self.path = Path(path)
         if self.path.is_dir():
@@ -100,7 +118,7 @@ class RecordingWriter:
 
     # --- set-up ----------------------------------------------------------------------------------
 
-    def _setup(self, image_format: str, jpeg_quality: int, png_compression: int) -> None:
+    def _setup(self, image_format: str, jpeg_quality: int, png_compression: int | None) -> None:
         image_format = "jpeg" if image_format == "jpg" else image_format
         if image_format not in IMAGE_FORMATS:
             raise ValueError(f"image_format must be one of {IMAGE_FORMATS}, got {image_format!r}")
@@ -108,7 +126,7 @@ class RecordingWriter:
             raise ValueError(f"jpeg_quality must be 1..100, got {jpeg_quality}")
         self.image_format = image_format
         self.jpeg_quality = int(jpeg_quality)
-        self.png_compression = int(png_compression)
+        self.png_compression = None if png_compression is None else int(png_compression)
         self._closed = True
         self._file = None
         self.samples_written = 0
@@ -306,7 +324,7 @@ class RecordingWriter:
 
     @classmethod
     def resume(cls, path, image_format: str = "png", jpeg_quality: int = 95, *,
-               png_compression: int = 3) -> RecordingWriter:
+               png_compression: int | None = PNG_COMPRESSION) -> RecordingWriter:
         """Continues the recording at ``path`` (finished or not): its readable samples and events are
         copied into a new file next to it, which then replaces it, and writing goes on there. The
         original stays untouched until the copy is complete and on disk. A 'resume' event marks the

@@ -540,3 +540,17 @@ def test_inspect_summarises_many_damaged_chunks(tmp_path, monkeypatch, capsys):
     assert "handeye recover" in block[1]
     assert main(["inspect", str(path), "--all"]) == 0
     assert capsys.readouterr().out.count("damaged in bytes") == n
+
+
+def test_the_recordings_png_encoding_is_lossless_and_a_zlib_level_still_can_be_asked_for():
+    import cv2
+    from hybrid_handeye.recordings.writer import encode_image, png_params
+
+    rng = np.random.default_rng(3)
+    grey = np.clip(rng.normal(120, 25, (72, 128)), 0, 255).astype(np.uint8)  # sensor-like noise
+    for img in (grey, np.dstack([grey, grey[::-1], 255 - grey]), (grey.astype(np.uint16) * 257)):
+        data = encode_image(img)
+        back = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        assert back.dtype == img.dtype and np.array_equal(back, img)
+    assert png_params(9) == [cv2.IMWRITE_PNG_COMPRESSION, 9]
+    assert cv2.IMWRITE_PNG_STRATEGY_RLE in png_params(None)
