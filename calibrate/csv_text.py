@@ -1,11 +1,12 @@
 """The text of the pose files (the pose table, a capture folder's ``samples.csv``): lines into
 fields, and the checks both files share.
 
-Reading refuses a missing, unreadable or binary file; drops a UTF-8 byte-order mark; takes LF,
-CRLF and CR line ends; skips blank lines and lines starting with ``#`` (which may hold any bytes,
-a spreadsheet's Latin-1 note); refuses a data line that is not UTF-8, naming its line and byte;
-trims the trailing commas of spreadsheet exports; and refuses a repeat of the header row. Every
-problem is a CalibrationInputError naming the file, the line and the fix.
+Reading refuses a missing, unreadable or binary file (UTF-16 / UTF-32 text is named, with its
+fix); drops a UTF-8 byte-order mark; takes LF, CRLF and CR line ends; skips blank lines and
+lines starting with ``#`` (which may hold any bytes, a spreadsheet's Latin-1 note); refuses a
+data line that is not UTF-8, naming its line and byte; trims the trailing commas of spreadsheet
+exports; and refuses a repeat of the header row. Every problem is a CalibrationInputError naming
+the file, the line and the fix.
 """
 
 from __future__ import annotations
@@ -23,6 +24,23 @@ MAX_VALUE = 1e6  # any number beyond this is a typo or garbage (and would overfl
 BINARY_PROBE_BYTES = 65536  # a NUL byte in the first 64 KiB: an image, a spreadsheet's .xlsx, not text
 
 Row = tuple[int, list[str]]  # (line number from 1, stripped fields)
+
+
+def _wide_encoding(raw: bytes) -> str | None:
+    """``UTF-16LE`` / ``UTF-16BE`` / ``UTF-32LE`` / ``UTF-32BE`` when the bytes are text in that
+    encoding (its byte-order mark, or ASCII text with a NUL beside every character), else None."""
+    for bom, name in ((b"\xff\xfe\x00\x00", "UTF-32LE"), (b"\x00\x00\xfe\xff", "UTF-32BE"),
+                      (b"\xff\xfe", "UTF-16LE"), (b"\xfe\xff", "UTF-16BE")):
+        if raw.startswith(bom):
+            return name
+    head = raw[:4096]
+    if len(head) >= 8 and len(head) % 2 == 0:
+        even, odd = head[0::2], head[1::2]
+        if not odd.strip(b"\x00") and b"\x00" not in even:
+            return "UTF-16LE"
+        if not even.strip(b"\x00") and b"\x00" not in odd:
+            return "UTF-16BE"
+    return None
 
 
 @dataclass(frozen=True)
@@ -77,6 +95,11 @@ class CsvFile:
         except OSError as exc:
             raise CalibrationInputError(f"{self._where} cannot be read: {exc.strerror or exc}. Check the file's "
                                         "permissions (or copy it somewhere readable).") from None
+        wide = _wide_encoding(raw)
+        if wide:
+            raise self.error(None, f"is {wide} text, not UTF-8 (a spreadsheet's 'Unicode text' export). Save "
+                                   f"{self.noun} as 'CSV UTF-8' (or plain ASCII) comma-separated text, or convert it: "
+                                   f"iconv -f {wide} -t UTF-8 {path.name} > {path.stem}_utf8.csv")
         if b"\x00" in raw[:BINARY_PROBE_BYTES]:
             raise self.error(None, f"is a binary file, not a text CSV. Give {self.noun} as comma-separated text "
                                    f"with the header {self.header}.")

@@ -460,3 +460,48 @@ def test_a_capture_folder_with_a_bad_samples_csv_is_a_message(tmp_path, capsys, 
     rc, _, err = _calibrate(capsys, d, "--out", tmp_path / "o")
     assert rc == 2 and says in err and str(d / "samples.csv") in err, err
     assert "integers" not in err and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("encoding, name", [("utf-16", "UTF-16LE"), ("utf-16-be", "UTF-16BE"),
+                                            ("utf-16-le", "UTF-16LE")])
+def test_a_utf16_table_is_named_with_its_fix_not_called_binary(table, tmp_path, capsys, encoding, name):
+    _, p = table
+    wide = tmp_path / "wide.csv"
+    wide.write_bytes(p.read_text().encode(encoding))
+    rc, _, err = _calibrate(capsys, wide, "--out", tmp_path / "o")
+    assert rc == 2 and "wide.csv" in err and f"is {name} text, not UTF-8" in err and "binary" not in err
+    assert f"iconv -f {name} -t UTF-8 wide.csv" in err and not (tmp_path / "o").exists()
+
+
+def test_two_step_andreff_far_from_park_is_warned_and_a_close_method_is_not(tmp_path, capsys):
+    sim = S.simulate_paper(5, noise="medium", rng=1)
+    p = write_pose_table(tmp_path / "poses.csv", sim.data)
+    said = {}
+    for method in ("andreff", "daniilidis"):
+        rc, out, err = _calibrate(capsys, p, "--out", tmp_path / method, "--method", "two-step",
+                                  "--handeye-method", method)
+        assert rc == 0, err
+        said[method] = " ".join(out.split())
+    assert "andreff hand-eye method's X fits" in said["andreff"] and "prefer --handeye-method park" in said["andreff"]
+    assert "fits the arm's and the camera's relative motions" not in said["daniilidis"]
+    doc = yaml.safe_load((tmp_path / "andreff" / "calibration.yaml").read_text())
+    X = np.asarray(doc["cameras"]["wrist"]["matrix"])
+    assert np.linalg.norm(X[:3, 3] - sim.X[:3, 3]) > 2e-3  # the warned answer is indeed off
+
+
+def test_two_step_andreff_on_the_shipped_recording_falls_back_to_park_with_a_message(tmp_path, capsys):
+    from pathlib import Path
+
+    rec = Path(__file__).resolve().parents[1] / "recordings" / "samples" / "sim_2x10.mcap"
+    args = ["calibrate", str(rec), "--method", "two-step", "--no-report", "--quiet"]
+    assert main(args + ["--out", str(tmp_path / "a"), "--handeye-method", "andreff"]) == 0
+    cap = capsys.readouterr()
+    said = " ".join(cap.out.split())
+    assert "Traceback" not in cap.err and "andreff hand-eye method failed on every group" in said
+    assert "X is the park method's instead" in said
+    assert main(args + ["--out", str(tmp_path / "p"), "--handeye-method", "park"]) == 0
+
+    def wrist(d):
+        return np.asarray(yaml.safe_load((tmp_path / d / "calibration.yaml").read_text())["cameras"]["wrist"]["matrix"])
+
+    assert np.allclose(wrist("a"), wrist("p"), atol=1e-12)

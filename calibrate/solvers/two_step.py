@@ -38,11 +38,9 @@ def _cv_method(name: str) -> int:
 
 def solve_two_step(data: PoseData, handeye_method: str = "park") -> tuple[np.ndarray, np.ndarray, list[str]]:
     """``(X, Y, warnings)``."""
-    import cv2
-
     flag = _cv_method(handeye_method)
     labels, index = data.group_index()
-    Xs, weights, skipped = [], [], []
+    Xs, weights, skipped, failed = [], [], [], []
     for k, g in enumerate(labels):
         sel = np.flatnonzero(index == k)
         if sel.size < 3:
@@ -52,11 +50,18 @@ def solve_two_step(data: PoseData, handeye_method: str = "park") -> tuple[np.nda
         if largest < MIN_ROTATION_DEG or second < MIN_SECOND_AXIS_DEG:
             skipped.append(int(g))
             continue
-        A, B = data.A[sel], data.B[sel]
-        R, t = cv2.calibrateHandEye(list(A[:, :3, :3]), list(A[:, :3, 3:4]), list(B[:, :3, :3]),
-                                    list(B[:, :3, 3:4]), method=flag)
-        Xs.append(tf.make_T(np.asarray(R, dtype=float), np.asarray(t, dtype=float).reshape(3)))
+        X_g = _group_handeye(data.A[sel], data.B[sel], flag)
+        if X_g is None:
+            failed.append(int(g))
+            continue
+        Xs.append(X_g)
         weights.append(sel.size)
+    if failed and not Xs and handeye_method != DEFAULT_HANDEYE_METHOD:
+        X, Y, warnings = solve_two_step(data, DEFAULT_HANDEYE_METHOD)
+        return X, Y, [f"two-step: OpenCV's {handeye_method} hand-eye method failed on every group (a singular "
+                      f"system: OpenCV found no rotation for groups {failed}); X is the "
+                      f"{DEFAULT_HANDEYE_METHOD} method's instead. Leave out --handeye-method, or use --method "
+                      "auto.", *warnings]
     if not Xs:
         raise DegenerateDataError(
             "the two-step method needs at least one board-pose group with 3 or more arm moves rotating about "
@@ -75,4 +80,66 @@ def solve_two_step(data: PoseData, handeye_method: str = "park") -> tuple[np.nda
     if skipped:
         warnings.append(f"two-step: groups {skipped} have fewer than 3 samples or no rotation about two axes; "
                         "they were not used for X.")
+    if failed:
+        warnings.append(f"two-step: OpenCV's {handeye_method} hand-eye method failed on groups {failed} (a singular "
+                        "system); they were not used for X.")
+    if handeye_method != DEFAULT_HANDEYE_METHOD:
+        warnings += _worse_than_default(data, X, handeye_method)
     return X, Y, warnings
+
+
+def _group_handeye(A: np.ndarray, B: np.ndarray, flag: int) -> np.ndarray | None:
+    """One group's X from OpenCV's AX = XB solver, or None where its system is singular (Andreff
+    on motions OpenCV 5 cannot orthonormalise: ``determinant(R) is null``) or its answer is not
+    finite."""
+    import cv2
+
+    try:
+        R, t = cv2.calibrateHandEye(list(A[:, :3, :3]), list(A[:, :3, 3:4]), list(B[:, :3, :3]),
+                                    list(B[:, :3, 3:4]), method=flag)
+    except cv2.error:
+        return None
+    R, t = np.asarray(R, dtype=float), np.asarray(t, dtype=float).reshape(3)
+    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))) or abs(np.linalg.det(R) - 1.0) > 1e-3:
+        return None
+    return tf.make_T(R, t)
+
+
+WORSE_CHI2 = 25.0  # excess of the motion residual's sum of squares, in units of its noise (chi-square, 6 dof: p ~ 3e-4)
+WORSE_MM = 1.0  # ... and this far from the default method's X, is worth a warning
+
+
+def motion_residuals_mm(data: PoseData, X: np.ndarray) -> np.ndarray:
+    """Translation (mm) of A_ij X - X B_ij for consecutive sample pairs inside each group."""
+    labels, index = data.group_index()
+    errs = []
+    for k in range(len(labels)):
+        sel = np.flatnonzero(index == k)
+        for i, j in zip(sel[:-1], sel[1:], strict=True):
+            A = tf.inv_T(data.A[i]) @ data.A[j]
+            B = data.B[i] @ tf.inv_T(data.B[j])
+            errs.append(np.linalg.norm((A @ X - X @ B)[:3, 3]) * 1e3)
+    return np.asarray(errs, dtype=float)
+
+
+def _worse_than_default(data: PoseData, X: np.ndarray, method: str) -> list[str]:
+    """A warning when ``method``'s X fits the relative motions clearly worse than the default's:
+    its sum of squares exceeds the default's by more than :data:`WORSE_CHI2` times the default's
+    per-pair noise, and the two X are more than :data:`WORSE_MM` apart."""
+    try:
+        X_ref, _, _ = solve_two_step(data, DEFAULT_HANDEYE_METHOD)
+    except DegenerateDataError:
+        return []
+    mine, ref = motion_residuals_mm(data, X), motion_residuals_mm(data, X_ref)
+    if not ref.size:
+        return []
+    noise = max(float(np.mean(ref ** 2)), 1e-12)
+    excess = (float(np.sum(mine ** 2)) - float(np.sum(ref ** 2))) / noise
+    off = float(np.linalg.norm(X[:3, 3] - X_ref[:3, 3]) * 1e3)
+    if excess > WORSE_CHI2 and off > WORSE_MM:
+        rms = lambda e: float(np.sqrt(np.mean(e ** 2)))  # noqa: E731
+        return [f"two-step: the {method} hand-eye method's X fits the arm's and the camera's relative motions "
+                f"clearly worse than {DEFAULT_HANDEYE_METHOD}'s ({rms(mine):.2f} mm RMS against {rms(ref):.2f} mm over "
+                f"{ref.size} motions) and lies {off:.1f} mm from it, so it is the less accurate answer here; prefer "
+                f"--handeye-method {DEFAULT_HANDEYE_METHOD} (the default) or --method auto."]
+    return []
