@@ -90,6 +90,7 @@ def parse_rig(text: str | dict, path: Path | None = None) -> Rig:
     if isinstance(text, dict):
         raw = copy.deepcopy(text)
     else:
+        refuse_duplicate_keys(text, where)
         try:
             raw = yaml.safe_load(text)
         except yaml.YAMLError as exc:
@@ -109,6 +110,33 @@ def parse_rig(text: str | dict, path: Path | None = None) -> Rig:
     if robot is not None and not isinstance(robot, dict):
         raise RigFileError(f"{where}: 'robot' must be a mapping such as {{driver: sim}}.")
     return Rig(board=board, cameras=cameras, raw=raw, path=path)
+
+
+def refuse_duplicate_keys(text: str, where: str, error=RigFileError) -> None:
+    """Raise ``error`` naming the line of a key given twice in one mapping of the YAML ``text``
+    (two ``wrist:`` cameras, two ``mount:`` keys): YAML keeps only the last one, without a word."""
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.YAMLError:
+        return  # the parse reports it
+    stack = [(root, ())]
+    while stack:
+        node, path = stack.pop()
+        if isinstance(node, yaml.SequenceNode):
+            stack += [(n, (*path, f"[{i}]")) for i, n in enumerate(node.value)]
+        if not isinstance(node, yaml.MappingNode):
+            continue
+        first: dict[str, int] = {}
+        for key_node, value_node in node.value:
+            key, line = str(key_node.value), key_node.start_mark.line + 1
+            if isinstance(key_node, yaml.ScalarNode) and key in first:
+                inside = f" in '{'.'.join(path)}'" if path else " at the top level"
+                fix = (f"two cameras named '{key}'? Give each camera its own name" if path == ("cameras",) else
+                       "keep one of them")
+                raise error(f"{where}, line {line}: the key '{key}' is given twice{inside} (first at line "
+                            f"{first[key]}); YAML would keep only the last one. Fix: {fix}.")
+            first.setdefault(key, line)
+            stack.append((value_node, (*path, key)))
 
 
 def yaml_problem(exc: yaml.YAMLError) -> str:

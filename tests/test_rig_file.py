@@ -51,3 +51,22 @@ def test_sim_camera_without_intrinsics_and_bad_yaml():
         parse_rig(BASE.split("    intrinsics")[0])
     with pytest.raises(RigFileError, match="not valid YAML.*line 3, column 1"):
         parse_rig("board:\n  squares: [7, 5\n")
+
+
+def test_a_key_given_twice_is_refused_with_its_line_not_dropped():
+    two_wrists = BASE + "  wrist:\n    mount: fixed\n    driver: sim\n"
+    with pytest.raises(RigFileError) as e:
+        parse_rig(two_wrists)
+    msg = str(e.value)
+    assert "line 10:" in msg and "'wrist' is given twice in 'cameras' (first at line 5)" in msg
+    assert "Give each camera its own name" in msg
+    two_mounts = BASE.replace("    mount: wrist\n", "    mount: wrist\n    mount: fixed\n")
+    with pytest.raises(RigFileError, match=r"line 7: the key 'mount' is given twice in 'cameras.wrist' \(first at "
+                                           r"line 6\).*keep one of them"):
+        parse_rig(two_mounts)
+    with pytest.raises(RigFileError, match="'robot' is given twice at the top level"):
+        parse_rig(BASE + "robot: {driver: ur}\n")
+    # the same key in different mappings, and a flow mapping, are fine
+    rig = parse_rig(BASE + "  fixed: {mount: fixed, driver: sim, intrinsics: {size: [640, 480], "
+                           "K: [[500, 0, 320], [0, 500, 240], [0, 0, 1]], dist: [0, 0, 0, 0, 0]}}\n")
+    assert rig.fixed_cameras() == ["fixed"] and rig.wrist_cameras() == ["wrist"]
