@@ -175,13 +175,16 @@ def load_capture_folder(folder: str | Path, options: LoadOptions | None = None, 
     orphans = sorted(set(samples) - imaged)
     if orphans:
         warnings.append(f"{len(orphans)} sample(s) of {folder / 'samples.csv'} have no image in any camera (sample "
-                        f"{', '.join(str(s) for s in orphans[:10])}{' ...' if len(orphans) > 10 else ''}); "
-                        "they are not used.")
+                        f"{_some(orphans)}); they are not used.")
+    warnings += _missing_images(jobs, imaged, img_root)
+    _refuse_damaged([(f, why) for f in (j[2] for j in jobs) if (why := image_damage(f))], img_root)
+    unreadable: list[tuple[Path, str]] = []
 
     def loader(path: Path):
         img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if img is None:
-            raise CalibrationInputError(f"image {path} cannot be read; replace it with a valid PNG, JPEG or BMP.")
+            unreadable.append((path, "cannot be read (not a valid PNG, JPEG or BMP)"))  # named after the pass
+            return None
         cam = path.parent.name
         w, h = rig.cameras[cam].intrinsics.size
         if (img.shape[1], img.shape[0]) != (w, h):
@@ -194,6 +197,7 @@ def load_capture_folder(folder: str | Path, options: LoadOptions | None = None, 
     min_corners = opts.min_corners
     dets = detect_views([j[2] for j in jobs], rig.board, dict(opts.detector_params), workers=opts.workers,
                         loader=loader, on_done=_ticker(progress, len(jobs)))
+    _refuse_damaged(sorted(unreadable), img_root)
     detector = BoardDetector(rig.board, dict(opts.detector_params))
     warnings += detection_warnings(dets, detector, str(img_root))
     views = []
@@ -219,6 +223,51 @@ def load_capture_folder(folder: str | Path, options: LoadOptions | None = None, 
     return Dataset(board=rig.board, cameras=dict(rig.cameras), views=views, samples=samples, source=str(folder),
                    not_seen=not_seen, warnings=warnings, image_loader=image_loader, primary_detector=detector.primary,
                    joints={s: q for s, q in table.joints.items() if s in imaged}, robot=robot)
+
+
+def _some(numbers: list[int], limit: int = 10) -> str:
+    return ", ".join(str(n) for n in numbers[:limit]) + (" ..." if len(numbers) > limit else "")
+
+
+def _missing_images(jobs: list[tuple[str, int, Path]], imaged: set[int], img_root: Path) -> list[str]:
+    """A warning per camera that lacks the image of samples another camera has."""
+    out = []
+    for cam in sorted({j[0] for j in jobs}):
+        missing = sorted(imaged - {s for c, s, _ in jobs if c == cam})
+        if missing:
+            out.append(f"{img_root / cam} has no image for {len(missing)} sample(s) the other cameras have (sample "
+                       f"{_some(missing)}); those views are missing (deleted or never copied?).")
+    return out
+
+
+def image_damage(path: Path) -> str | None:
+    """Why the PNG or JPEG file ``path`` is damaged (empty, or cut off before its end marker:
+    OpenCV decodes a truncated JPEG without an error, the rest of it grey), or None."""
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(8)
+            f.seek(max(0, size - 64))
+            tail = f.read()
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror or exc})"
+    if size == 0:
+        return "is empty (0 bytes)"
+    if head.startswith(b"\x89PNG\r\n\x1a\n") and b"IEND" not in tail:
+        return f"is cut off ({size} bytes, no PNG end chunk)"
+    if head.startswith(b"\xff\xd8\xff") and b"\xff\xd9" not in tail:
+        return f"is cut off ({size} bytes, no JPEG end marker)"
+    return None
+
+
+def _refuse_damaged(damaged: list[tuple[Path, str]], img_root: Path) -> None:
+    if damaged:
+        named = "; ".join(f"{f.relative_to(img_root) if f.is_relative_to(img_root) else f} {why}"
+                          for f, why in damaged[:10])
+        more = f" and {len(damaged) - 10} more" if len(damaged) > 10 else ""
+        raise CalibrationInputError(
+            f"{len(damaged)} image(s) in {img_root} are damaged: {named}{more}. Copy them again from the camera's "
+            "originals, or delete them (their views are then left out, with a warning).")
 
 
 def _no_board(where: str, rig_where, board: BoardSpec, images: list, min_corners: int) -> None:

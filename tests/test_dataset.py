@@ -297,3 +297,44 @@ def test_recorded_images_damaged_or_of_another_size(rendered_session):
     resized = dataclasses.replace(first, views={**first.views, cam: dataclasses.replace(first.views[cam], image=small)})
     with pytest.raises(CalibrationInputError, match=rf"camera .{cam}. are 320x240 pixels .* for 640x480"):
         dataset_from_session(meta, [resized] + samples[1:], "rec.mcap", LoadOptions(workers=2))
+
+
+def _cut(path, keep=0.5):
+    data = path.read_bytes()
+    path.write_bytes(data[:int(len(data) * keep)])
+
+
+def test_every_damaged_image_is_named_a_truncated_jpeg_too(folder, tmp_path):
+    d = _copy(folder, tmp_path)
+    _cut(d / "images" / "wrist" / "0001.png")
+    _cut(d / "images" / "wrist" / "0002.png", 0.9)
+    jpg = d / "images" / "wrist" / "0004.jpg"
+    (d / "images" / "wrist" / "0004.png").unlink()
+    cv2.imwrite(str(jpg), cv2.imread(str(folder / "images" / "wrist" / "0004.png")))
+    assert cv2.imread(str(jpg)) is not None
+    _cut(jpg, 0.6)
+    assert cv2.imread(str(jpg)) is not None  # OpenCV decodes the cut JPEG without an error: the check must not
+    with pytest.raises(CalibrationInputError) as e:
+        load_capture_folder(d, LoadOptions(workers=1))
+    msg = str(e.value)
+    assert "3 image(s)" in msg and "wrist/0001.png is cut off" in msg and "wrist/0002.png is cut off" in msg
+    assert "wrist/0004.jpg is cut off" in msg and "no JPEG end marker" in msg and "delete them" in msg
+
+
+def test_a_camera_missing_images_the_others_have_is_warned(folder):
+    ds = load_capture_folder(folder, LoadOptions(workers=1))  # the fixture lacks wrist/0003.png
+    assert any("images/wrist has no image for 1 sample(s) the other cameras have (sample 3)" in w
+               for w in ds.warnings), ds.warnings
+    assert not any("images/fixed has no image" in w for w in ds.warnings)
+
+
+def test_an_empty_wrist_folder_is_named_not_met_with_advice_to_move_the_board(folder, tmp_path):
+    from hybrid_handeye.calibrate.pipeline import calibrate_path
+
+    d = _copy(folder, tmp_path)
+    for f in (d / "images" / "wrist").iterdir():
+        f.unlink()
+    with pytest.raises(CalibrationInputError) as e:
+        calibrate_path(d, tmp_path / "out")
+    msg = str(e.value)
+    assert "wrist camera(s) wrist" in msg and "Add the images of wrist" in msg and "Attach the board" not in msg

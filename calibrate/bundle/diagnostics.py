@@ -78,6 +78,14 @@ def check_rig(dataset, opts, usable) -> None:
                                     "(type, squares, dictionary, legacy_pattern) and the images.")
     wrist = [n for n in seen if mounts[n] == "wrist"]
     fixed = [n for n in seen if mounts[n] == "fixed"]
+    silent = sorted(n for n, m in mounts.items() if m == "wrist" and n not in seen)
+    if opts.board_mount == "static" and not wrist and silent:
+        raise CalibrationInputError(
+            f"wrist camera(s) {', '.join(silent)} of {dataset.source or 'the input'} gave no view of the board "
+            "(no images of them, or the board not found in any), and without a wrist camera's "
+            f"views the fixed cameras cannot be calibrated with the board standing still. Add the images of "
+            f"{', '.join(silent)} (a capture folder: images/<camera>/<sample>.png), or check that they show the "
+            "board.")
     if opts.board_mount == "static" and not wrist:
         raise DegenerateDataError(
             "only fixed cameras saw the board, and with the board standing still in each group a fixed camera's "
