@@ -170,6 +170,30 @@ def _oriented(name: str, bw: float, bh: float) -> tuple[float, float] | None:
     return None
 
 
+def largest_square_mm(spec, paper: str) -> float:
+    """The largest square side (mm, down to 0.5 mm) at which ``spec``'s squares fit on ``paper``
+    with the margins and the text band, in either orientation."""
+    nx, ny = spec.squares
+    w, h = PAPERS[paper]
+    best = max(min((pw - 2 * MARGIN_MM) / nx, (ph - 2 * MARGIN_MM - TEXT_BAND_MM) / ny) for pw, ph in ((w, h), (h, w)))
+    return max(0.0, float(int(best * 2.0)) / 2.0)
+
+
+def smaller_squares(spec, paper: str) -> str:
+    """The fix that keeps the board's squares: the rig file's lengths at the largest square that fits."""
+    side = largest_square_mm(spec, paper)
+    nx, ny = spec.squares
+    if side < 5.0:
+        return f"a board with fewer squares ({nx} x {ny} cannot be printed legibly on {paper.upper()})."
+    keys = f"square_length_m: {side / 1e3:g}"
+    if spec.type == "charuco" and spec.marker_length_m:
+        marker = side * spec.marker_length_m / spec.square_length_m
+        keys += f", marker_length_m: {float(int(marker * 2.0)) / 2e3:g}"
+    return (f"keep the {nx} x {ny} squares at {side:g} mm, the largest that fits on {paper.upper()}: set board "
+            f"{keys} in the rig file (a smaller board suits a closer camera: see docs/BOARD_AND_MOUNT.md), or "
+            "use fewer squares.")
+
+
 def plan_layout(spec, paper: str = "auto") -> Layout:
     """The page and where the board goes on it."""
     bw, bh = board_size_mm(spec)
@@ -197,8 +221,8 @@ def plan_layout(spec, paper: str = "auto") -> Layout:
                 f"{'ISO' if paper in FAMILIES['iso'] else 'US'} page it fits on" if chosen[0] != "custom"
                 else f"--paper auto (a {chosen[1]:.0f} x {chosen[2]:.0f} mm page)")
         raise CalibrationInputError(f"the {bw:.0f} x {bh:.0f} mm board (plus {MARGIN_MM:g} mm margins and the "
-                                    f"text band) does not fit on {paper.upper()}; use {fits}, or a board with "
-                                    "smaller or fewer squares.")
+                                    f"text band) does not fit on {paper.upper()}; use {fits}, or "
+                                    f"{smaller_squares(spec, paper)}")
     name, pw, ph = chosen
     x = (pw - bw) / 2.0
     y = max(MARGIN_MM, (ph - bh - TEXT_BAND_MM) / 2.0)

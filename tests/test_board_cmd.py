@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hybrid_handeye.acquire.cli import main
 from hybrid_handeye.calibrate import board_cmd
+from hybrid_handeye.calibrate.errors import CalibrationInputError
 from hybrid_handeye.recordings.rig import BoardSpec
 
 RIG = """\
@@ -183,3 +184,29 @@ def test_bad_input_exits_2(tmp_path, capsys):
     assert "megapixels" in capsys.readouterr().err and not (tmp_path / "b.png").exists()
     assert main(["board", "--rig", str(_rig(tmp_path)), "--out", str(tmp_path / "no" / "b.pdf")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_a_page_too_small_suggests_the_largest_square_that_fits_and_that_size_prints(tmp_path, capsys):
+    out = tmp_path / "b.pdf"
+    for paper, nx, ny, sq, mk in (("a4", 7, 5, 0.04, 0.03), ("letter", 9, 7, 0.05, 0.04), ("a4", 12, 10, 0.04, 0)):
+        assert main(["board", "--rig", str(_rig(tmp_path, nx=nx, ny=ny, sq=sq, mk=mk or 0.03,
+                                                type="charuco" if mk else "chessboard")),
+                     "--out", str(out), "--paper", paper]) == 2
+        err = " ".join(capsys.readouterr().err.split())
+        m = re.search(r"keep the (\d+) x (\d+) squares at ([\d.]+) mm, the largest that fits on (\w+): set board "
+                      r"square_length_m: ([\d.]+)(?:, marker_length_m: ([\d.]+))?", err)
+        assert m, err
+        side = float(m.group(3))
+        assert (int(m.group(1)), int(m.group(2))) == (nx, ny) and m.group(4) == paper.upper()
+        assert float(m.group(5)) == pytest.approx(side / 1e3)
+        if mk:
+            assert float(m.group(6)) == pytest.approx(side * mk / sq / 1e3, abs=5e-4)
+        # the suggestion prints on that paper, and half a millimetre more would not
+        fit = _rig(tmp_path, nx=nx, ny=ny, sq=side / 1e3, mk=float(m.group(6) or 0.75 * side / 1e3),
+                   type="charuco" if mk else "chessboard")
+        assert main(["board", "--rig", str(fit), "--out", str(out), "--paper", paper]) == 0, capsys.readouterr().err
+        bigger = BoardSpec(squares=(nx, ny), square_length_m=(side + 0.5) / 1e3, marker_length_m=0.75 * side / 1e3,
+                           type="charuco" if mk else "chessboard")
+        with pytest.raises(CalibrationInputError):
+            board_cmd.plan_layout(bigger, paper)
+        capsys.readouterr()
