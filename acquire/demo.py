@@ -154,6 +154,7 @@ def run_demo(out_dir: str | Path = DEFAULT_OUT, groups: int = DEFAULT_GROUPS, se
     import numpy as np
     import yaml
     from hybrid_handeye.acquire.errors import SessionError
+    from hybrid_handeye.acquire.planner import MAX_MOVES_PER_GROUP
     from hybrid_handeye.acquire.session import run_session
     from hybrid_handeye.calibrate.pipeline import calibrate_path
     from hybrid_handeye.calibrate.result import read_calibration_yaml
@@ -161,8 +162,11 @@ def run_demo(out_dir: str | Path = DEFAULT_OUT, groups: int = DEFAULT_GROUPS, se
 
     if isinstance(groups, bool) or int(groups) < 1:
         raise SessionError(f"--groups must be a positive number of board poses, got {groups!r}.")
-    if isinstance(moves_per_group, bool) or int(moves_per_group) < 3:
-        raise SessionError(f"--moves-per-group must be at least 3 arm moves, got {moves_per_group!r}.")
+    if isinstance(moves_per_group, bool) or not 3 <= int(moves_per_group) <= MAX_MOVES_PER_GROUP:
+        raise SessionError(f"--moves-per-group must be 3 to {MAX_MOVES_PER_GROUP} arm moves per board pose (10 is "
+                           f"plenty), got {moves_per_group!r}.")
+    if isinstance(seed, bool) or int(seed) < 0:
+        raise SessionError(f"--seed must be a whole number >= 0, got {seed!r}.")
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise SessionError(f"--out {out} is a file; give a folder for the demo's outputs.")

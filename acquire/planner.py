@@ -54,10 +54,13 @@ def _wrist_guess(v) -> np.ndarray:
     return guess
 
 
+MAX_MOVES_PER_GROUP = 100  # beyond ~30 a group adds little; 1000 took 90 s to plan without a word
+
+
 @dataclass(frozen=True)
 class PlanSettings:
     groups: int = setting(5, lo=1)
-    moves_per_group: int = setting(10, lo=1)
+    moves_per_group: int = setting(10, lo=1, hi=MAX_MOVES_PER_GROUP)
     min_angle_deg: float = setting(15.0, **ANGLE)
     max_angle_deg: float = setting(30.0, **ANGLE)
     floor_angle_deg: float = setting(6.0, **ANGLE)

@@ -29,10 +29,14 @@ class Resumed:
 
 
 def check_output(out: Path) -> None:
-    """A new recording's path must be a file that does not exist, in a directory that does
-    (a mistyped directory is not created): checked before any driver connects."""
+    """A new recording's path must be an ``.mcap`` file that does not exist, in a directory that
+    does (a mistyped directory is not created): checked before any driver connects."""
     if out.is_dir():
         raise SessionError(f"--out {out} is a directory; give a file name such as {out / 'session.mcap'}.")
+    if out.suffix.lower() != ".mcap":
+        named = out.with_name(out.name + ".mcap")
+        raise SessionError(f"--out {out} does not end in .mcap; a recording is an MCAP file, and 'handeye "
+                           f"calibrate' and 'inspect' know it by that extension. Give --out {named}.")
     if out.exists() or out.is_symlink():
         raise SessionError(f"recording {out} already exists and is never overwritten. Choose another output "
                            f"path, delete the old file, or continue it with --resume {out}.")

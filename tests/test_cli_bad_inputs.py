@@ -505,3 +505,38 @@ def test_two_step_andreff_on_the_shipped_recording_falls_back_to_park_with_a_mes
         return np.asarray(yaml.safe_load((tmp_path / d / "calibration.yaml").read_text())["cameras"]["wrist"]["matrix"])
 
     assert np.allclose(wrist("a"), wrist("p"), atol=1e-12)
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--seed", "-5"], "--seed must be a whole number >= 0, got -5"),
+    (["--moves-per-group", "1000"], "--moves-per-group must be 3 to 100 arm moves per board pose"),
+])
+def test_demo_options_out_of_range_name_the_option_not_the_internal_rig_file(tmp_path, capsys, argv, says):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), *argv]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert says in err and "rig.yaml" not in err and not out.exists()
+
+
+def test_a_rig_planning_too_many_moves_is_refused_before_any_motion(tmp_path, capsys):
+    from hybrid_handeye.drivers.sim.example import example_rig
+
+    raw = example_rig(640, 480)
+    raw["plan"] = {"moves_per_group": 1000}
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump(raw))
+    assert main(["acquire", "--rig", str(rig), "--dry-run"]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert "plan.moves_per_group" in err and "1000" in err and "100" in err
+
+
+def test_acquire_out_without_mcap_extension_is_refused_before_anything_is_written(tmp_path, capsys):
+    from hybrid_handeye.drivers.sim.example import example_rig
+
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump(example_rig(640, 480)))
+    out = tmp_path / "rec_no_ext"
+    assert main(["acquire", "--rig", str(rig), "--out", str(out), "--quiet"]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert f"--out {out} does not end in .mcap" in err and f"Give --out {out}.mcap" in err
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["rig.yaml"]
