@@ -16,7 +16,8 @@ lists the keys the section takes; types are strict (``'false'`` is not a bool, `
 int, ``40`` is a float but ``'40'`` is not); ranges and choices are checked with a message that
 names the key, the value and what is allowed. Fields typed with another settings class are parsed
 recursively. ``convert`` turns a checked value into the stored one (a pose6 into a 4x4, say) and
-may raise ``ValueError`` with the reason.
+may raise ``ValueError`` with the reason. Every problem of a section is reported in one error
+(:func:`raise_all`); :func:`gather` does the same across sections.
 
 This module imports no layer of the project: every layer may use it.
 """
@@ -71,19 +72,61 @@ def parse_section(cls, section: Mapping | None, where: str, *, error: type[Excep
                     f"got {section!r}.")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    problems: list[Exception] = []
     unknown = sorted(str(k) for k in section if k not in fields)
     if unknown:
         section_name = f"the {prefix.rstrip('.')} section" if prefix else "this section"
-        raise error(f"{where}: unknown key {prefix}{unknown[0]}; {section_name} takes {', '.join(fields)}.")
+        listed = ", ".join(prefix + u for u in unknown)
+        problems.append(error(f"{where}: unknown key{'s' if len(unknown) > 1 else ''} {listed}; {section_name} takes "
+                              f"{', '.join(fields)}."))
     values = {}
     for name, f in fields.items():
         if name not in section:
             if base is None and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise error(f"{where}: {prefix}{name} is missing; it is required"
-                            f"{' (' + _rules(f)['help'] + ')' if _rules(f)['help'] else ''}.")
+                problems.append(error(f"{where}: {prefix}{name} is missing; it is required"
+                                      f"{' (' + _rules(f)['help'] + ')' if _rules(f)['help'] else ''}."))
             continue
-        values[name] = _value(section[name], hints[name], f, f"{prefix}{name}", where, error)
+        try:
+            values[name] = _value(section[name], hints[name], f, f"{prefix}{name}", where, error)
+        except error as exc:  # every key's problem is named in one run
+            problems.append(exc)
+    raise_all(problems, where, error)
     return cls(**values) if base is None else dataclasses.replace(base, **values)
+
+
+def problems_of(exc: BaseException) -> list[str]:
+    """The problems one error stands for (several when :func:`raise_all` joined them)."""
+    return list(getattr(exc, "problems", None) or [str(exc)])
+
+
+def raise_all(problems: list[BaseException], where: str, error: type[Exception]) -> None:
+    """Raise nothing for no problem, the problem itself for one, and for several one ``error``
+    listing them all (its ``problems`` attribute keeps them), so that a file with five mistakes
+    is fixed in one run instead of five."""
+    if not problems:
+        return
+    if len(problems) == 1:
+        raise problems[0]
+    listed = [p for exc in problems for p in problems_of(exc)]
+    short = [p[len(where) + 2:] if p.startswith(where + ": ") else p for p in listed]
+    exc = error(f"{where} has {len(listed)} problems (all of them are listed; fix them and run again):\n"
+                + "\n".join(f"- {p}" for p in short))
+    exc.problems = listed
+    raise exc
+
+
+def gather(parsers: Mapping[str, Callable[[], Any]], where: str, error: type[Exception],
+           catch: tuple[type[Exception], ...]) -> dict[str, Any]:
+    """Run every parser (a section each), collecting the ``catch`` errors of all of them; returns
+    their results by name or raises them together (:func:`raise_all`)."""
+    results, problems = {}, []
+    for name, parse in parsers.items():
+        try:
+            results[name] = parse()
+        except catch as exc:
+            problems.append(exc)
+    raise_all(problems, where, error)
+    return results
 
 
 def _rules(f: dataclasses.Field) -> dict:

@@ -24,7 +24,7 @@ from hybrid_handeye.acquire.errors import SessionError
 from hybrid_handeye.acquire.limiter import MotionLimits
 from hybrid_handeye.acquire.planner import PlanSettings
 from hybrid_handeye.recordings.rig import Rig
-from hybrid_handeye.settings import parse_section, setting
+from hybrid_handeye.settings import SettingsError, gather, parse_section, setting
 
 if TYPE_CHECKING:
     from hybrid_handeye.calibrate.bundle.kinematic import KinematicAccuracy
@@ -82,19 +82,28 @@ def acquire_settings(rig: Rig) -> AcquireSettings:
     from hybrid_handeye.calibrate.board import corner_count
     from hybrid_handeye.calibrate.bundle.kinematic import KinematicAccuracy  # imports scipy: only here
     from hybrid_handeye.calibrate.errors import CalibrationInputError
+    from hybrid_handeye.drivers.errors import DriverError
     from hybrid_handeye.drivers.factory import check_camera_keys
 
     where, simulated = rig_where(rig), rig.is_simulated
-    check_sections(rig, where)
-    check_camera_keys(rig.raw, where)
-    try:
-        accuracy = KinematicAccuracy.parse(rig.robot.get("kinematic_accuracy"), where)
-    except CalibrationInputError as e:
-        raise SessionError(str(e)) from None
-    return AcquireSettings(
-        plan=PlanSettings.from_section(rig.section("plan"), where),
-        capture=CaptureSettings.from_section(rig.section("capture"), corner_count(rig.board), simulated, where),
-        motion=MotionLimits.from_section(rig.section("motion"), simulated, where),
-        session=parse_section(SessionSettings, rig.section("session"), where, error=SessionError, prefix="session.",
-                              base=SIMULATED_SESSION if simulated else None),
-        kinematic_accuracy=accuracy)
+
+    def accuracy():
+        try:
+            return KinematicAccuracy.parse(rig.robot.get("kinematic_accuracy"), where)
+        except CalibrationInputError as e:
+            raise SessionError(str(e)) from None
+
+    # every section is checked and all of their problems reported together (settings.gather)
+    parsed = gather({
+        "sections": lambda: check_sections(rig, where),
+        "cameras": lambda: check_camera_keys(rig.raw, where),
+        "kinematic_accuracy": accuracy,
+        "plan": lambda: PlanSettings.from_section(rig.section("plan"), where),
+        "capture": lambda: CaptureSettings.from_section(rig.section("capture"), corner_count(rig.board), simulated,
+                                                        where),
+        "motion": lambda: MotionLimits.from_section(rig.section("motion"), simulated, where),
+        "session": lambda: parse_section(SessionSettings, rig.section("session"), where, error=SessionError,
+                                         prefix="session.", base=SIMULATED_SESSION if simulated else None),
+    }, where, SessionError, (SessionError, DriverError, SettingsError))
+    return AcquireSettings(plan=parsed["plan"], capture=parsed["capture"], motion=parsed["motion"],
+                           session=parsed["session"], kinematic_accuracy=parsed["kinematic_accuracy"])

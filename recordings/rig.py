@@ -20,6 +20,7 @@ from hybrid_handeye import intrinsics
 from hybrid_handeye.board_geometry import BoardSpec, parse_board
 from hybrid_handeye.intrinsics import CameraIntrinsics
 from hybrid_handeye.recordings.errors import RigFileError
+from hybrid_handeye.settings import gather
 
 MOUNTS = ("wrist", "fixed")
 
@@ -98,18 +99,26 @@ def parse_rig(text: str | dict, path: Path | None = None) -> Rig:
                                "colons, brackets) and retry.") from None
     if not isinstance(raw, dict):
         raise RigFileError(f"{where} must be a YAML mapping with 'board' and 'cameras' keys.")
-    board = parse_board(raw.get("board"), where, RigFileError)
     cams_raw = raw.get("cameras")
-    if not isinstance(cams_raw, dict) or not cams_raw:
+
+    def no_cameras():
         raise RigFileError(f"{where}: 'cameras' must map camera names to settings "
                            "(at least one camera with 'mount: wrist' or 'mount: fixed').")
-    cameras = {}
-    for name, c in cams_raw.items():
-        cameras[str(name)] = _parse_camera(str(name), c, where)
-    robot = raw.get("robot")
-    if robot is not None and not isinstance(robot, dict):
-        raise RigFileError(f"{where}: 'robot' must be a mapping such as {{driver: sim}}.")
-    return Rig(board=board, cameras=cameras, raw=raw, path=path)
+
+    def robot():
+        if raw.get("robot") is not None and not isinstance(raw.get("robot"), dict):
+            raise RigFileError(f"{where}: 'robot' must be a mapping such as {{driver: sim}}.")
+
+    # the board's, every camera's and the robot's problems are reported together
+    parsers = {"board": lambda: parse_board(raw.get("board"), where, RigFileError), "robot": robot}
+    if not isinstance(cams_raw, dict) or not cams_raw:
+        parsers["cameras"] = no_cameras
+    else:
+        parsers.update({f"camera {name}": (lambda n=str(name), c=c: _parse_camera(n, c, where))
+                        for name, c in cams_raw.items()})
+    parsed = gather(parsers, where, RigFileError, (RigFileError,))
+    cameras = {k.removeprefix("camera "): v for k, v in parsed.items() if k.startswith("camera ")}
+    return Rig(board=parsed["board"], cameras=cameras, raw=raw, path=path)
 
 
 def refuse_duplicate_keys(text: str, where: str, error=RigFileError) -> None:

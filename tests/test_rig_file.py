@@ -70,3 +70,26 @@ def test_a_key_given_twice_is_refused_with_its_line_not_dropped():
     rig = parse_rig(BASE + "  fixed: {mount: fixed, driver: sim, intrinsics: {size: [640, 480], "
                            "K: [[500, 0, 320], [0, 500, 240], [0, 0, 1]], dist: [0, 0, 0, 0, 0]}}\n")
     assert rig.fixed_cameras() == ["fixed"] and rig.wrist_cameras() == ["wrist"]
+
+
+def test_every_mistake_of_a_rig_file_is_named_in_one_run(tmp_path, capsys):
+    from hybrid_handeye.acquire.cli import main
+
+    bad = BASE.replace("squares: [7, 5]", "squares: [7]").replace("mount: wrist", "mount: elbow")
+    bad += "  fixed: {mount: fixed, driver: sim, true_pose: identity}\n"
+    with pytest.raises(RigFileError) as e:
+        parse_rig(bad)
+    assert len(e.value.problems) == 3
+    for says in ("board.squares", "camera 'wrist': mount is 'elbow'", "camera 'fixed': true_pose"):
+        assert says in str(e.value)
+    # the session's sections: five mistakes in three sections, all in one message, exit 2
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(BASE + "plan: {groups: 0, moves_per_group: 5000, min_angle_deg: abc}\n"
+                          "motion: {speed_m_s: -1, allow: 'yes'}\ncapture: {settle_s: -2, colour: red}\n")
+    assert main(["acquire", "--rig", str(rig), "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert f"rig file {rig} has 7 problems" in err and "Traceback" not in err
+    for says in ("plan.groups is 0", "plan.moves_per_group is 5000; it must be in [1, 100]", "plan.min_angle_deg",
+                 "motion.speed_m_s is -1.0", "motion.allow must be true or false", "capture.settle_s is -2.0",
+                 "unknown key capture.colour"):
+        assert says in err, says
