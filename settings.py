@@ -25,6 +25,7 @@ This module imports no layer of the project: every layer may use it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -70,7 +71,7 @@ def parse_section(cls, section: Mapping | None, where: str, *, error: type[Excep
     if not isinstance(section, Mapping):
         raise error(f"{where}: {prefix.rstrip('.') or 'the section'} must be a mapping of keys to values, "
                     f"got {section!r}.")
-    hints = typing.get_type_hints(cls)
+    hints = _hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     problems: list[Exception] = []
     unknown = sorted(str(k) for k in section if k not in fields)
@@ -92,6 +93,13 @@ def parse_section(cls, section: Mapping | None, where: str, *, error: type[Excep
             problems.append(exc)
     raise_all(problems, where, error)
     return cls(**values) if base is None else dataclasses.replace(base, **values)
+
+
+@functools.cache
+def _hints(cls) -> dict:
+    """A settings class's resolved annotations, once per class: resolving compiles each string
+    annotation (``from __future__ import annotations``), 150 ``compile`` calls per rig parse."""
+    return typing.get_type_hints(cls)
 
 
 def problems_of(exc: BaseException) -> list[str]:

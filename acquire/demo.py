@@ -138,10 +138,13 @@ def error_table(errors: list[CameraError]) -> list[str]:
 
 
 def earlier_outputs(out: Path) -> list[str]:
-    """The names in ``out`` that a demo (or ``handeye calibrate``) wrote there before."""
-    from hybrid_handeye.calibrate.output import OWNED
+    """The names in ``out`` that a demo (or ``handeye calibrate``) wrote there before: the demo's
+    rig file and recording, and a result (``calibrate.output.earlier_result``, the one rule)."""
+    from hybrid_handeye.calibrate.output import earlier_result
 
-    return [n for n in ("rig.yaml", RECORDING, *OWNED) if (out / n).exists()] if out.is_dir() else []
+    if not out.is_dir():
+        return []
+    return [n for n in ("rig.yaml", RECORDING) if (out / n).exists()] + earlier_result(out)
 
 
 def run_demo(out_dir: str | Path = DEFAULT_OUT, groups: int = DEFAULT_GROUPS, seed: int = 0, *,
