@@ -190,15 +190,25 @@ def publish(stage: Path, out: Path) -> None:
         raise ValueError(f"staged output holds files the tool does not own: {', '.join(unknown)}")
     old = stage / ".old"
     old.mkdir()
-    for name in _owned_files(out):  # the older result leaves first: never one old file beside a new one
-        (old / name).parent.mkdir(parents=True, exist_ok=True)
-        os.replace(out / name, old / name)
+    moved: list[str] = []
+    try:
+        for name in _owned_files(out):  # the older result leaves first: never one old file beside a new one
+            (old / name).parent.mkdir(parents=True, exist_ok=True)
+            os.replace(out / name, old / name)
+            moved.append(name)
+        for name in new:
+            (out / name).parent.mkdir(parents=True, exist_ok=True)
+            os.replace(stage / name, out / name)
+    except BaseException:  # the swap failed half way: the older result goes back
+        for name in new:
+            if (out / name).exists() and not (stage / name).exists():
+                os.replace(out / name, stage / name)
+        for name in moved:
+            os.replace(old / name, out / name)
+        raise
     figures = out / REPORT_FILES
     if figures.is_dir() and not any(figures.iterdir()):
         figures.rmdir()
-    for name in new:
-        (out / name).parent.mkdir(parents=True, exist_ok=True)
-        os.replace(stage / name, out / name)
     tmp = out / (MANIFEST + ".tmp")
     tmp.write_text("".join(n + "\n" for n in new), encoding="utf-8")
     os.replace(tmp, out / MANIFEST)

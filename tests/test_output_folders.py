@@ -154,3 +154,38 @@ def test_a_full_disk_during_acquire_names_the_samples_kept_and_the_resume_line(t
     assert "disk is full" in err and "the 3 samples recorded before are safe" in err
     assert f"--resume {rec}" in err and "Traceback" not in err
     assert len(open_recording(rec).samples(load_images=False)) == 3
+
+
+def test_a_swap_failing_half_way_puts_the_older_result_back(tmp_path, monkeypatch):
+    import errno
+    import os
+
+    from hybrid_handeye.calibrate import output
+
+    out = tmp_path / "o"
+    with staged_output(out) as stage:
+        (stage / "calibration.yaml").write_text("old")
+        (stage / "report.html").write_text("old report")
+        (stage / "report_files").mkdir()
+        (stage / "report_files" / "a.png").write_bytes(b"old png")
+    (out / "report_files" / "mine.txt").write_text("mine")
+    before = {p.relative_to(out).as_posix(): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    real = os.replace
+    calls = {"n": 0}
+
+    def failing(src, dst):
+        if ".old" not in str(src) and ".old" not in str(dst) and STAGE_PREFIX in str(src):
+            calls["n"] += 1
+            if calls["n"] == 2:  # the second new file cannot move in
+                raise OSError(errno.EIO, "I/O error", str(dst))
+        return real(src, dst)
+
+    monkeypatch.setattr(output.os, "replace", failing)
+    with pytest.raises(OSError), staged_output(out) as stage:
+        (stage / "calibration.yaml").write_text("new")
+        (stage / "report.html").write_text("new report")
+        (stage / "report_files").mkdir()
+        (stage / "report_files" / "a.png").write_bytes(b"new png")
+    monkeypatch.setattr(output.os, "replace", real)
+    after = {p.relative_to(out).as_posix(): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert after == before and not list(out.glob(STAGE_PREFIX + "*"))
