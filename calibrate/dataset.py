@@ -138,31 +138,7 @@ def load_capture_folder(folder: str | Path, options: LoadOptions | None = None, 
     if not img_root.is_dir():
         raise CalibrationInputError(f"capture folder {folder} has no images/ directory. Put one image per "
                                     "camera per sample in images/<camera>/<sample>.png.")
-    jobs: list[tuple[str, int, Path]] = []
-    for sub in sorted(img_root.iterdir()):
-        if not sub.is_dir() or sub.name.startswith("."):  # hidden: .thumbs, .DS_Store, editor folders
-            continue
-        if sub.name not in rig.cameras:
-            raise CalibrationInputError(
-                f"{sub} is not a camera of {rig_path} (cameras: {', '.join(rig.cameras)}). Rename the "
-                "folder to the camera's name in the rig file, or add the camera to the rig file.")
-        seen: dict[int, Path] = {}
-        for f in sorted(sub.iterdir()):
-            # hidden files (macOS copies leave ._0001.png resource forks next to the images) are not images
-            if f.suffix.lower() not in IMAGE_EXTS or not f.is_file() or f.name.startswith("."):
-                continue
-            if not re.fullmatch(r"\d+", f.stem):
-                raise CalibrationInputError(
-                    f"image {f} is not named after a sample number. Name images <sample>.png "
-                    "(e.g. 7.png or 0007.png) with the sample numbers of samples.csv.")
-            s = int(f.stem)
-            if s in seen:
-                raise CalibrationInputError(f"images {seen[s]} and {f} both claim sample {s}; keep one.")
-            if s not in samples:
-                raise CalibrationInputError(f"image {f} is for sample {s}, which samples.csv does not list; "
-                                            "add the sample's row to samples.csv or remove the image.")
-            seen[s] = f
-            jobs.append((sub.name, s, f))
+    jobs = _image_jobs(img_root, rig, rig_path, samples)
     if not jobs:
         raise CalibrationInputError(f"{img_root} holds no images (.png, .jpg, .bmp) in camera folders "
                                     f"named after the rig's cameras ({', '.join(rig.cameras)}).")
@@ -223,6 +199,37 @@ def load_capture_folder(folder: str | Path, options: LoadOptions | None = None, 
     return Dataset(board=rig.board, cameras=dict(rig.cameras), views=views, samples=samples, source=str(folder),
                    not_seen=not_seen, warnings=warnings, image_loader=image_loader, primary_detector=detector.primary,
                    joints={s: q for s, q in table.joints.items() if s in imaged}, robot=robot)
+
+
+def _image_jobs(img_root: Path, rig, rig_path: Path, samples) -> list[tuple[str, int, Path]]:
+    """``(camera, sample, image file)`` of every image in the folder's camera folders, checked
+    against the rig's cameras and samples.csv."""
+    jobs: list[tuple[str, int, Path]] = []
+    for sub in sorted(img_root.iterdir()):
+        if not sub.is_dir() or sub.name.startswith("."):  # hidden: .thumbs, .DS_Store, editor folders
+            continue
+        if sub.name not in rig.cameras:
+            raise CalibrationInputError(
+                f"{sub} is not a camera of {rig_path} (cameras: {', '.join(rig.cameras)}). Rename the "
+                "folder to the camera's name in the rig file, or add the camera to the rig file.")
+        seen: dict[int, Path] = {}
+        for f in sorted(sub.iterdir()):
+            # hidden files (macOS copies leave ._0001.png resource forks next to the images) are not images
+            if f.suffix.lower() not in IMAGE_EXTS or not f.is_file() or f.name.startswith("."):
+                continue
+            if not re.fullmatch(r"\d+", f.stem):
+                raise CalibrationInputError(
+                    f"image {f} is not named after a sample number. Name images <sample>.png "
+                    "(e.g. 7.png or 0007.png) with the sample numbers of samples.csv.")
+            s = int(f.stem)
+            if s in seen:
+                raise CalibrationInputError(f"images {seen[s]} and {f} both claim sample {s}; keep one.")
+            if s not in samples:
+                raise CalibrationInputError(f"image {f} is for sample {s}, which samples.csv does not list; "
+                                            "add the sample's row to samples.csv or remove the image.")
+            seen[s] = f
+            jobs.append((sub.name, s, f))
+    return jobs
 
 
 def _some(numbers: list[int], limit: int = 10) -> str:
