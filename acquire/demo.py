@@ -138,10 +138,13 @@ def error_table(errors: list[CameraError]) -> list[str]:
 
 
 def earlier_outputs(out: Path) -> list[str]:
-    """The names in ``out`` that a demo (or ``handeye calibrate``) wrote there before."""
-    from hybrid_handeye.calibrate.output import OWNED
+    """The names in ``out`` that a demo (or ``handeye calibrate``) wrote there before: the demo's
+    rig file and recording, and a result (``calibrate.output.earlier_result``, the one rule)."""
+    from hybrid_handeye.calibrate.output import earlier_result
 
-    return [n for n in ("rig.yaml", RECORDING, *OWNED) if (out / n).exists()] if out.is_dir() else []
+    if not out.is_dir():
+        return []
+    return [n for n in ("rig.yaml", RECORDING) if (out / n).exists()] + earlier_result(out)
 
 
 def run_demo(out_dir: str | Path = DEFAULT_OUT, groups: int = DEFAULT_GROUPS, seed: int = 0, *,
@@ -154,6 +157,7 @@ def run_demo(out_dir: str | Path = DEFAULT_OUT, groups: int = DEFAULT_GROUPS, se
     import numpy as np
     import yaml
     from hybrid_handeye.acquire.errors import SessionError
+    from hybrid_handeye.acquire.planner import MAX_MOVES_PER_GROUP
     from hybrid_handeye.acquire.session import run_session
     from hybrid_handeye.calibrate.pipeline import calibrate_path
     from hybrid_handeye.calibrate.result import read_calibration_yaml
@@ -162,8 +166,11 @@ def run_demo(out_dir: str | Path = DEFAULT_OUT, groups: int = DEFAULT_GROUPS, se
 
     if isinstance(groups, bool) or int(groups) < 1:
         raise SessionError(f"--groups must be a positive number of board poses, got {groups!r}.")
-    if isinstance(moves_per_group, bool) or int(moves_per_group) < 3:
-        raise SessionError(f"--moves-per-group must be at least 3 arm moves, got {moves_per_group!r}.")
+    if isinstance(moves_per_group, bool) or not 3 <= int(moves_per_group) <= MAX_MOVES_PER_GROUP:
+        raise SessionError(f"--moves-per-group must be 3 to {MAX_MOVES_PER_GROUP} arm moves per board pose (10 is "
+                           f"plenty), got {moves_per_group!r}.")
+    if isinstance(seed, bool) or int(seed) < 0:
+        raise SessionError(f"--seed must be a whole number >= 0, got {seed!r}.")
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise SessionError(f"--out {out} is a file; give a folder for the demo's outputs.")

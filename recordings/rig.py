@@ -21,7 +21,7 @@ from hybrid_handeye import transforms as tf
 from hybrid_handeye.board_geometry import BoardSpec, parse_board
 from hybrid_handeye.intrinsics import CameraIntrinsics
 from hybrid_handeye.recordings.errors import RigFileError
-from hybrid_handeye.settings import parse_section, setting
+from hybrid_handeye.settings import gather, parse_section, setting
 
 MOUNTS = ("wrist", "fixed")
 
@@ -92,6 +92,7 @@ def parse_rig(text: str | dict, path: Path | None = None) -> Rig:
     if isinstance(text, dict):
         raw = copy.deepcopy(text)
     else:
+        refuse_duplicate_keys(text, where)
         try:
             raw = yaml.safe_load(text)
         except yaml.YAMLError as exc:
@@ -99,18 +100,53 @@ def parse_rig(text: str | dict, path: Path | None = None) -> Rig:
                                "colons, brackets) and retry.") from None
     if not isinstance(raw, dict):
         raise RigFileError(f"{where} must be a YAML mapping with 'board' and 'cameras' keys.")
-    board = parse_board(raw.get("board"), where, RigFileError)
     cams_raw = raw.get("cameras")
-    if not isinstance(cams_raw, dict) or not cams_raw:
+
+    def no_cameras():
         raise RigFileError(f"{where}: 'cameras' must map camera names to settings "
                            "(at least one camera with 'mount: wrist' or 'mount: fixed').")
-    cameras = {}
-    for name, c in cams_raw.items():
-        cameras[str(name)] = _parse_camera(str(name), c, where)
-    robot = raw.get("robot")
-    if robot is not None and not isinstance(robot, dict):
-        raise RigFileError(f"{where}: 'robot' must be a mapping such as {{driver: sim}}.")
-    return Rig(board=board, cameras=cameras, raw=raw, path=path)
+
+    def robot():
+        if raw.get("robot") is not None and not isinstance(raw.get("robot"), dict):
+            raise RigFileError(f"{where}: 'robot' must be a mapping such as {{driver: sim}}.")
+
+    # the board's, every camera's and the robot's problems are reported together
+    parsers = {"board": lambda: parse_board(raw.get("board"), where, RigFileError), "robot": robot}
+    if not isinstance(cams_raw, dict) or not cams_raw:
+        parsers["cameras"] = no_cameras
+    else:
+        parsers.update({f"camera {name}": (lambda n=str(name), c=c: _parse_camera(n, c, where))
+                        for name, c in cams_raw.items()})
+    parsed = gather(parsers, where, RigFileError, (RigFileError,))
+    cameras = {k.removeprefix("camera "): v for k, v in parsed.items() if k.startswith("camera ")}
+    return Rig(board=parsed["board"], cameras=cameras, raw=raw, path=path)
+
+
+def refuse_duplicate_keys(text: str, where: str, error=RigFileError) -> None:
+    """Raise ``error`` naming the line of a key given twice in one mapping of the YAML ``text``
+    (two ``wrist:`` cameras, two ``mount:`` keys): YAML keeps only the last one, without a word."""
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.YAMLError:
+        return  # the parse reports it
+    stack = [(root, ())]
+    while stack:
+        node, path = stack.pop()
+        if isinstance(node, yaml.SequenceNode):
+            stack += [(n, (*path, f"[{i}]")) for i, n in enumerate(node.value)]
+        if not isinstance(node, yaml.MappingNode):
+            continue
+        first: dict[str, int] = {}
+        for key_node, value_node in node.value:
+            key, line = str(key_node.value), key_node.start_mark.line + 1
+            if isinstance(key_node, yaml.ScalarNode) and key in first:
+                inside = f" in '{'.'.join(path)}'" if path else " at the top level"
+                fix = (f"two cameras named '{key}'? Give each camera its own name" if path == ("cameras",) else
+                       "keep one of them")
+                raise error(f"{where}, line {line}: the key '{key}' is given twice{inside} (first at line "
+                            f"{first[key]}); YAML would keep only the last one. Fix: {fix}.")
+            first.setdefault(key, line)
+            stack.append((value_node, (*path, key)))
 
 
 def yaml_problem(exc: yaml.YAMLError) -> str:

@@ -119,7 +119,7 @@ def test_non_utf8_comment_is_harmless_and_non_utf8_data_names_the_line(table, tm
     bad = tmp_path / "latin1b.csv"
     rows[3] = rows[3].replace(",", ",\xb5", 1)
     bad.write_bytes((hdr + "\n" + "\n".join(rows) + "\n").encode("latin-1"))
-    rc, _, err = _calibrate(capsys, bad, "--out", tmp_path / "o")
+    rc, _, err = _calibrate(capsys, bad, "--out", tmp_path / "o2")
     assert rc == 2 and "latin1b.csv, line 5" in err and "UTF-8" in err
 
 
@@ -467,3 +467,83 @@ def test_validate_on_a_pose_table_is_named(table, tmp_path, capsys):
     _, p = table
     rc, _, err = _calibrate(capsys, p, "--out", tmp_path / "o", "--validate", "3")
     assert rc == 2 and "--validate applies to images" in err and not (tmp_path / "o").exists(), err
+
+
+@pytest.mark.parametrize("encoding, name", [("utf-16", "UTF-16LE"), ("utf-16-be", "UTF-16BE"),
+                                            ("utf-16-le", "UTF-16LE")])
+def test_a_utf16_table_is_named_with_its_fix_not_called_binary(table, tmp_path, capsys, encoding, name):
+    _, p = table
+    wide = tmp_path / "wide.csv"
+    wide.write_bytes(p.read_text().encode(encoding))
+    rc, _, err = _calibrate(capsys, wide, "--out", tmp_path / "o")
+    assert rc == 2 and "wide.csv" in err and f"is {name} text, not UTF-8" in err and "binary" not in err
+    assert f"iconv -f {name} -t UTF-8 wide.csv" in err and not (tmp_path / "o").exists()
+
+
+def test_two_step_andreff_far_from_park_is_warned_and_a_close_method_is_not(tmp_path, capsys):
+    sim = S.simulate_paper(5, noise="medium", rng=1)
+    p = write_pose_table(tmp_path / "poses.csv", sim.data)
+    said = {}
+    for method in ("andreff", "daniilidis"):
+        rc, out, err = _calibrate(capsys, p, "--out", tmp_path / method, "--method", "two-step",
+                                  "--handeye-method", method)
+        assert rc == 0, err
+        said[method] = " ".join(out.split())
+    assert "andreff hand-eye method's X fits" in said["andreff"] and "prefer --handeye-method park" in said["andreff"]
+    assert "fits the arm's and the camera's relative motions" not in said["daniilidis"]
+    doc = yaml.safe_load((tmp_path / "andreff" / "calibration.yaml").read_text())
+    X = np.asarray(doc["cameras"]["wrist"]["matrix"])
+    assert np.linalg.norm(X[:3, 3] - sim.X[:3, 3]) > 2e-3  # the warned answer is indeed off
+
+
+def test_two_step_andreff_on_the_shipped_recording_falls_back_to_park_with_a_message(tmp_path, capsys):
+    from pathlib import Path
+
+    rec = Path(__file__).resolve().parents[1] / "recordings" / "samples" / "sim_2x10.mcap"
+    args = ["calibrate", str(rec), "--method", "two-step", "--no-report", "--quiet"]
+    assert main(args + ["--out", str(tmp_path / "a"), "--handeye-method", "andreff"]) == 0
+    cap = capsys.readouterr()
+    said = " ".join(cap.out.split())
+    assert "Traceback" not in cap.err and "andreff hand-eye method failed on every group" in said
+    assert "X is the park method's instead" in said
+    assert main(args + ["--out", str(tmp_path / "p"), "--handeye-method", "park"]) == 0
+
+    def wrist(d):
+        return np.asarray(yaml.safe_load((tmp_path / d / "calibration.yaml").read_text())["cameras"]["wrist"]["matrix"])
+
+    assert np.allclose(wrist("a"), wrist("p"), atol=1e-12)
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--seed", "-5"], "--seed must be a whole number >= 0, got -5"),
+    (["--moves-per-group", "1000"], "--moves-per-group must be 3 to 100 arm moves per board pose"),
+])
+def test_demo_options_out_of_range_name_the_option_not_the_internal_rig_file(tmp_path, capsys, argv, says):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), *argv]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert says in err and "rig.yaml" not in err and not out.exists()
+
+
+def test_a_rig_planning_too_many_moves_is_refused_before_any_motion(tmp_path, capsys):
+    from hybrid_handeye.drivers.sim.example import example_rig
+
+    raw = example_rig(640, 480)
+    raw["plan"] = {"moves_per_group": 1000}
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump(raw))
+    assert main(["acquire", "--rig", str(rig), "--dry-run"]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert "plan.moves_per_group" in err and "1000" in err and "100" in err
+
+
+def test_acquire_out_without_mcap_extension_is_refused_before_anything_is_written(tmp_path, capsys):
+    from hybrid_handeye.drivers.sim.example import example_rig
+
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump(example_rig(640, 480)))
+    out = tmp_path / "rec_no_ext"
+    assert main(["acquire", "--rig", str(rig), "--out", str(out), "--quiet"]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert f"--out {out} does not end in .mcap" in err and f"Give --out {out}.mcap" in err
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["rig.yaml"]
