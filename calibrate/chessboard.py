@@ -13,6 +13,8 @@ board frame (:func:`orient_chessboard`) and must pass the colour-parity check
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from hybrid_handeye.calibrate.errors import CalibrationInputError
 
@@ -84,14 +86,31 @@ def attempts(flags: int, image_px: int, fallbacks: bool = True) -> list[tuple[st
     return out
 
 
+@dataclass(frozen=True)
+class Found:
+    """A chessboard search's outcome: the board's corners (``None``: not found), the detector that
+    found them and its kind (``sb`` / ``classic``), and why grids a detector returned were refused
+    as not the board ("" when none was)."""
+
+    corners: np.ndarray | None
+    detector: str = ""
+    kind: str = ""
+    refused: str = ""
+
+
 def find_chessboard(gray: np.ndarray, nx: int, ny: int, squares, flags: int = SB_DEFAULT,
-                    fallbacks: bool = True) -> tuple[np.ndarray, str, str] | None:
-    """``(corners (nx*ny, 2) in board-frame order, detector name, kind)`` or None. Corners of the
-    classic detector are as it found them (to be refined with ``cornerSubPix``)."""
+                    fallbacks: bool = True, roi: tuple[int, int, int, int] | None = None) -> Found:
+    """The board's corners (nx*ny, 2) in board-frame order, searched in ``roi`` (x0, y0, x1, y1;
+    None: the whole image) and given in full-image pixels (the crop's offset added: exact). Corners
+    of the classic detector are as it found them (to be refined with ``cornerSubPix``). Every grid
+    a detector returns must be the board (:func:`board_check`), else the next detector is tried."""
     import cv2
 
-    for name, kind, f, scale in attempts(flags, gray.shape[0] * gray.shape[1], fallbacks):
-        img = gray if scale == 1.0 else cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    x0, y0, x1, y1 = roi or (0, 0, gray.shape[1], gray.shape[0])
+    crop = np.ascontiguousarray(gray[y0:y1, x0:x1])
+    refused = ""
+    for name, kind, f, scale in attempts(flags, crop.shape[0] * crop.shape[1], fallbacks):
+        img = crop if scale == 1.0 else cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
         if kind == "sb":
             ok, corners = cv2.findChessboardCornersSB(img, (nx, ny), flags=f)
         else:
@@ -101,10 +120,12 @@ def find_chessboard(gray: np.ndarray, nx: int, ny: int, squares, flags: int = SB
         c = corners.reshape(-1, 2).astype(float)
         if scale != 1.0:  # pixel centres: u_full + 0.5 = (u_half + 0.5) / scale
             c = (c + 0.5) / scale - 0.5
-        c = orient_chessboard(gray, c, nx, ny, squares)
-        if grid_is_a_chessboard(gray, c, nx, ny):
-            return c, name, kind
-    return None
+        c = orient_chessboard(gray, c + (x0, y0), nx, ny, squares)
+        why = board_check(gray, c, nx, ny)
+        if not why:
+            return Found(c, name, kind)
+        refused = refused or f"{name} found a {nx} x {ny}-corner grid that is not the board: {why}"
+    return Found(None, refused=refused)
 
 
 def _interior_squares(gray: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -161,3 +182,90 @@ def orient_chessboard(gray: np.ndarray, c: np.ndarray, nx: int, ny: int, squares
     else:
         best = min(good, key=lambda g: g[0, 0].sum())
     return np.ascontiguousarray(best.reshape(-1, 2))
+
+
+def _lattice(g: np.ndarray) -> np.ndarray | None:
+    """Homography from corner-grid coordinates (i across, j down; corner (i, j) at (i, j)) to the
+    image, fitted to every corner of ``g`` (ny, nx, 2)."""
+    import cv2
+
+    ny, nx = g.shape[:2]
+    jj, ii = np.mgrid[0:ny, 0:nx]
+    src = np.column_stack([ii.ravel(), jj.ravel()]).astype(np.float64)
+    H, _ = cv2.findHomography(src, g.reshape(-1, 2).astype(np.float64), 0)
+    return H
+
+
+def _sample(gray: np.ndarray, H: np.ndarray, pts: np.ndarray, spacing: float) -> np.ndarray:
+    """Mean grey in a small patch (a fifth of the local square) around each grid point ``pts``
+    (K, 2) mapped by ``H``; NaN where the patch leaves the image."""
+    import cv2
+
+    uv = cv2.perspectiveTransform(pts.reshape(-1, 1, 2).astype(np.float64), H).reshape(-1, 2)
+    r = int(max(1, min(6, spacing / 5)))
+    h, w = gray.shape[:2]
+    out = np.full(len(uv), np.nan)
+    for k, (u, v) in enumerate(uv):
+        x, y = int(round(u)), int(round(v))
+        if r <= x < w - r and r <= y < h - r:
+            out[k] = float(gray[y - r:y + r + 1, x - r:x + r + 1].mean())
+    return out
+
+
+def _ring(nx: int, ny: int, d: float) -> tuple[np.ndarray, np.ndarray]:
+    """Grid points ``d`` squares outside the inner corners' box along its four sides, one per
+    square of the outer row, and whether the board square there (d = 0.5: the outer row) is
+    black (square between corners (i, j) and (i + 1, j + 1) black when i + j is even)."""
+    pts, black = [], []
+    for i in range(-1, nx):
+        for j in (-1, ny - 1):
+            pts.append((i + 0.5, j + 0.5 + (0.5 - d if j < 0 else d - 0.5)))
+            black.append((i + j) % 2 == 0)
+    for j in range(0, ny - 1):
+        for i in (-1, nx - 1):
+            pts.append((i + 0.5 + (0.5 - d if i < 0 else d - 0.5), j + 0.5))
+            black.append((i + j) % 2 == 0)
+    return np.array(pts, dtype=float), np.array(black)
+
+
+def board_check(gray: np.ndarray, corners: np.ndarray, nx: int, ny: int) -> str:
+    """Why the grid ``corners`` (board-frame order) is not the board, or "" when it is: the
+    squares between the corners alternate (:func:`grid_is_a_chessboard`); the board's outer row of
+    squares is there, continuing the inner squares' alternation; and beyond
+    it the board ends: no square continues the pattern past the outer row (a grid of the board's
+    size inside a larger chessboard, a tiled floor or another board would have one). Points that
+    fall outside the image are not judged; at least half of each ring must be in view to judge it."""
+    if not grid_is_a_chessboard(gray, corners, nx, ny):
+        return "its squares do not alternate dark and light"
+    g = corners.reshape(ny, nx, 2)
+    vals, black = _interior_squares(gray, g)
+    if len(vals) < 2 or black.all() or not black.any():
+        return ""
+    dark, light = vals[black].mean(), vals[~black].mean()
+    mid = 0.5 * (dark + light)
+    # the squares whose colour the interior shows dark (boards with an even number of squares across
+    # plus down are printed with either colour in the corners, so the numbering cannot tell)
+    flip = dark > light
+    H = _lattice(g)
+    if H is None:
+        return ""
+    spacing = float(np.median(np.linalg.norm(np.diff(g, axis=1), axis=2)))
+    pts, outer_black = _ring(nx, ny, 0.5)
+    outer_black = outer_black ^ flip
+    outer = _sample(gray, H, pts, spacing)
+    seen = np.isfinite(outer)
+    if seen.sum() >= 0.5 * len(outer) and (outer_black & seen).any():
+        wrong = np.mean(outer[outer_black & seen] > mid)
+        if wrong > 0.25:
+            return (f"{wrong:.0%} of the outer row's squares that continue the grid's dark squares are light (no "
+                    "outer row of squares: the grid is not the whole board)")
+    # beyond the outer row: a white margin. A pattern that continues puts a dark square beyond
+    # every light outer square; the margin is light there.
+    beyond = _sample(gray, H, _ring(nx, ny, 1.3)[0], spacing)
+    where = ~outer_black & np.isfinite(beyond)
+    if where.sum() >= 0.5 * (~outer_black).sum() and where.any():
+        cont = np.mean(beyond[where] < mid)
+        if cont > 0.5:
+            return (f"the chessboard pattern continues beyond the board's {nx + 1} x {ny + 1} squares on "
+                    f"{cont:.0%} of its border (a larger grid, not the board with its white margin)")
+    return ""

@@ -36,6 +36,7 @@ import os
 import threading
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
 from hybrid_handeye.calibrate.board import make_board, object_points
@@ -53,6 +54,16 @@ from hybrid_handeye.recordings.model import Detection
 from hybrid_handeye.recordings.rig import BoardSpec
 
 MIN_CORNERS = 4
+SMALLEST_MARKER_RATE = min(float(v.get("minMarkerPerimeterRate", 1.0)) for v in CHARUCO_VARIANTS)
+
+
+@dataclass(frozen=True)
+class ViewResult:
+    """One view's detection (None: the board is not found) and, when a grid was found but refused
+    as not the board, why (for the user: the view is dropped with that reason)."""
+
+    detection: Detection | None
+    refused: str = ""
 
 
 def _gray(image: np.ndarray) -> np.ndarray:
@@ -90,6 +101,7 @@ class BoardDetector:
         self._local = threading.local()
         check_detector_params(spec, self.params)
         self.fallbacks = switch(self.params.get("fallbacks", True), "fallbacks")
+        self.quick = switch(self.params.get("quick_look", True), "quick_look")
         if self.params.get("refine_window", "auto") not in ("auto", "off", None, False):
             try:
                 if float(self.params["refine_window"]) < 0:
@@ -130,44 +142,89 @@ class BoardDetector:
         return dets[k]
 
     def __call__(self, image: np.ndarray) -> Detection | None:
+        return self.detect(image).detection
+
+    def detect(self, image: np.ndarray) -> ViewResult:
+        """The board in ``image`` after the quick look (:mod:`calibrate.quick_look`; off with
+        ``quick_look=false``): the accurate detector and its fallbacks on the board's region only,
+        nothing where the quick look sees no board."""
         import cv2
+        from hybrid_handeye.calibrate import quick_look
 
         gray = _gray(image)
-        if self.spec.type == "chessboard":
-            from hybrid_handeye.calibrate.chessboard import find_chessboard
-
-            nx, ny = self.spec.inner_corners
+        roi = None
+        if self.quick:
             try:
-                found = find_chessboard(gray, nx, ny, self.spec.squares, self.flags, self.fallbacks)
+                if self.spec.type == "chessboard":
+                    roi = quick_look.chessboard_roi(gray, *self.spec.inner_corners)
+                else:
+                    roi = quick_look.charuco_roi(gray, self.spec, self._aruco())
             except cv2.error as exc:
                 msg = str(exc).strip().splitlines()[-1]
                 raise CalibrationInputError(
-                    f"OpenCV's chessboard detector refused the detector settings ({settings_text(self.params)}): "
-                    f"{msg}. Fix or drop the --detector-param values.") from None
-            if found is None:
-                return None
-            corners, name, kind = found
-            ids = np.arange(len(corners))
-            px = self._refine(gray, ids, corners, 0.25, 15, always=kind == "classic")
-            return Detection(corner_ids=ids, corners_px=px, detector=name)
-        det, n_markers = self._detect_charuco(gray, 0)
+                    f"OpenCV's detector refused the detector settings ({settings_text(self._given())}): {msg}. "
+                    "Fix or drop the --detector-param values.") from None
+            if roi is None:
+                return ViewResult(None)
+        if self.spec.type == "chessboard":
+            return self._chessboard(gray, roi)
+        return ViewResult(self._charuco_board(gray, roi))
+
+    def _chessboard(self, gray: np.ndarray, roi) -> ViewResult:
+        import cv2
+        from hybrid_handeye.calibrate.chessboard import find_chessboard
+
+        nx, ny = self.spec.inner_corners
+        try:
+            found = find_chessboard(gray, nx, ny, self.spec.squares, self.flags, self.fallbacks, roi)
+        except cv2.error as exc:
+            msg = str(exc).strip().splitlines()[-1]
+            raise CalibrationInputError(
+                f"OpenCV's chessboard detector refused the detector settings ({settings_text(self.params)}): "
+                f"{msg}. Fix or drop the --detector-param values.") from None
+        if found.corners is None:
+            return ViewResult(None, found.refused)
+        ids = np.arange(len(found.corners))
+        px = self._refine(gray, ids, found.corners, 0.25, 15, always=found.kind == "classic")
+        return ViewResult(Detection(corner_ids=ids, corners_px=px, detector=found.detector))
+
+    def _charuco_board(self, gray: np.ndarray, roi) -> Detection | None:
+        det, n_markers = self._detect_charuco(gray, 0, roi)
         if (det is not None and det.count >= MIN_CORNERS) or not self.fallbacks:
             return det
         rest = list(range(1, len(self._variants)))
         if n_markers >= 2 and self._variants[-1][2]:  # markers but no corners: the other legacy_pattern first
             rest = [rest[-1], *rest[:-1]]
         for k in rest:
-            found, _ = self._detect_charuco(gray, k)
+            found, _ = self._detect_charuco(gray, k, roi)
             if found is not None and found.count >= MIN_CORNERS:
                 return found
         return det
 
-    def _detect_charuco(self, gray: np.ndarray, k: int) -> tuple[Detection | None, int]:
-        """``(detection or None, markers found)`` with detector variant ``k``."""
+    def _aruco(self) -> tuple:
+        """The ChArUco quick look's marker detectors: the configured settings (on the small copy) and
+        the same with the smallest marker size any fallback accepts (at full size)."""
         import cv2
 
+        dets = getattr(self._local, "aruco", None)
+        if dets is None:
+            own = self._variants[0][1]
+            rate = min(float(own.get("minMarkerPerimeterRate", 0.03)), SMALLEST_MARKER_RATE)
+            pair = (make_charuco_detector(self.spec, own), make_charuco_detector(
+                self.spec, {**own, "minMarkerPerimeterRate": rate}))
+            dets = self._local.aruco = tuple(cv2.aruco.ArucoDetector(d.getBoard().getDictionary(),
+                                                                     d.getDetectorParameters()) for d in pair)
+        return dets
+
+    def _detect_charuco(self, gray: np.ndarray, k: int, roi=None) -> tuple[Detection | None, int]:
+        """``(detection or None, markers found)`` with detector variant ``k`` in ``roi`` (x0, y0,
+        x1, y1; None: the whole image); corners in full-image pixels (the crop's offset added)."""
+        import cv2
+
+        x0, y0, x1, y1 = roi or (0, 0, gray.shape[1], gray.shape[0])
+        crop = gray if roi is None else np.ascontiguousarray(gray[y0:y1, x0:x1])
         try:
-            corners, ids, _marker_corners, marker_ids = self._charuco(k).detectBoard(gray)
+            corners, ids, _marker_corners, marker_ids = self._charuco(k).detectBoard(crop)
         except cv2.error as exc:
             msg = str(exc).strip().splitlines()[-1]
             raise CalibrationInputError(
@@ -177,7 +234,7 @@ class BoardDetector:
         if corners is None or ids is None or len(ids) == 0:
             return None, len(mids)
         ids = np.asarray(ids).reshape(-1).astype(int)
-        px = np.asarray(corners, dtype=float).reshape(-1, 2)
+        px = np.asarray(corners, dtype=float).reshape(-1, 2) + (x0, y0)
         frac = (self.spec.square_length_m - self.spec.marker_length_m) / (2 * self.spec.square_length_m)
         px = self._refine(gray, ids, px, frac, 10, margin_rule=True)
         return Detection(corner_ids=ids, corners_px=px, marker_ids=mids, detector=self._variants[k][0]), len(mids)

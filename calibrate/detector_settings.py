@@ -14,7 +14,7 @@ from hybrid_handeye.calibrate.board import make_board
 from hybrid_handeye.calibrate.errors import CalibrationInputError
 from hybrid_handeye.recordings.rig import BoardSpec
 
-OWN_KEYS = ("refine_window", "fallbacks")  # settings of this module, for every board type
+OWN_KEYS = ("refine_window", "fallbacks", "quick_look")  # settings of this module, for every board type
 # ChArUco fallbacks, each on top of the given settings, tried when the given settings find fewer
 # than MIN_CORNERS corners: larger / finer adaptive-threshold windows (large, close markers; uneven
 # light), smaller markers (distant boards), corners interpolated next to a single marker, marker
@@ -48,8 +48,8 @@ def check_detector_params(spec: BoardSpec, params: dict) -> None:
             if key not in valid:
                 raise CalibrationInputError(
                     f"detector setting {key!r} does not apply to a chessboard board; a chessboard takes "
-                    f"{', '.join(valid)} (chessboard_flags: cv2.findChessboardCornersSB flags, e.g. 48; fallbacks: "
-                    "true/false; refine_window: auto, 0 or a half-window in pixels).")
+                    f"{', '.join(valid)} (chessboard_flags: cv2.findChessboardCornersSB flags, e.g. 48; fallbacks, "
+                    "quick_look: true/false; refine_window: auto, 0 or a half-window in pixels).")
         return
     det_names, ch_names = _aruco_names()
     for key in params:

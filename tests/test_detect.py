@@ -283,7 +283,7 @@ def test_chessboard_fallback_finds_what_the_sb_detector_misses(monkeypatch):
     real = cv2.findChessboardCorners
     monkeypatch.setattr(cv2, "findChessboardCorners",
                         lambda im, *a, **k: real(im, *a, **k) if im.shape[1] < big.shape[1] else (False, None))
-    half = detector(big)
+    half = BoardDetector(spec, {"quick_look": False})(big)  # the whole image (no region of interest) is > 1 Mpx
     assert half is not None and "half size" in half.detector
     err = np.linalg.norm((uv + 0.5) * 2.5 - 0.5 - half.corners_px, axis=1)
     assert np.median(err) < 0.3 and err.max() < 1.0, err
@@ -323,15 +323,21 @@ def test_chessboard_flags_by_name_and_unknown_charuco_setting_lists_the_names():
 def test_charuco_fallback_finds_a_distant_board_the_defaults_miss():
     """Markers ~18 px across in a 2400 px wide image: below the default minimum marker perimeter
     (3 % of the image width); the small-marker variant finds the board, with the corners the
-    defaults find in a 640 x 480 crop of the same image (where the markers are large enough)."""
+    defaults find in a 640 x 480 crop of the same image (where the markers are large enough). The
+    quick look finds the markers at full size with that variant's marker size, and the defaults
+    find the board in its region of interest."""
     from hybrid_handeye.calibrate.detect import BoardDetector
 
     spec = SPECS[0]
     T = pose(t=(-0.13, -0.09, 1.0))
     img = render(spec, T, size=(2400, 1800))
-    assert detect_board(img, spec, {"fallbacks": False}) is None
-    det = BoardDetector(spec)(img)
+    assert detect_board(img, spec, {"fallbacks": False, "quick_look": False}) is None
+    det = BoardDetector(spec, {"quick_look": False})(img)
     assert det is not None and det.count >= 20 and "minMarkerPerimeterRate=0.01" in det.detector
+    roi = BoardDetector(spec, {"fallbacks": False})(img)
+    assert roi is not None and roi.detector == "CharucoDetector"
+    np.testing.assert_array_equal(roi.corner_ids, det.corner_ids)
+    assert np.abs(roi.corners_px - det.corners_px).max() < 0.05
     _, pts = object_points(spec)
     P = tf.transform_points(T, pts[det.corner_ids])
     uv = (P[:, :2] / P[:, 2:]) * [K[0, 0], K[1, 1]] + K[:2, 2]
