@@ -33,14 +33,16 @@ CHUNK = 64  # images decoded and detected at a time when streaming a recording
 @dataclass(frozen=True)
 class LoadOptions:
     """How views are read: the board detector's settings (``{name: value}``, see calibrate.detect),
-    the detection threads (None: all cores), the recording's stored detections instead of
-    re-detecting, the views the acquisition rejected, and the fewest corners a view needs."""
+    the detection workers (None: all cores), the recording's stored detections instead of
+    re-detecting, the views the acquisition rejected, the fewest corners a view needs, and whether
+    detections are cached beside the input."""
 
     detector_params: Mapping[str, object] = field(default_factory=dict)
     workers: int | None = None
     use_recorded_detections: bool = False
     use_rejected_views: bool = False
     min_corners: int = 4  # PnP needs four corners
+    detection_cache: bool = True  # keep detections beside the input (recordings.detection_cache)
 
 
 @dataclass
@@ -123,7 +125,9 @@ def load_capture_folder(folder: str | Path, options: LoadOptions | None = None, 
     """A capture folder's views (``options.use_recorded_detections`` and ``use_rejected_views``
     do not apply: a folder holds only images)."""
     import cv2
-    from hybrid_handeye.calibrate.detect import BoardDetector, detect_views, detection_warnings
+    from hybrid_handeye.calibrate.detect import BoardDetector, detection_warnings
+    from hybrid_handeye.calibrate.detect_run import detect_all
+    from hybrid_handeye.recordings.detection_cache import image_key
 
     folder = Path(folder)
     rig_path = folder / "rig.yaml"
@@ -178,24 +182,36 @@ def load_capture_folder(folder: str | Path, options: LoadOptions | None = None, 
                         f"{', '.join(str(s) for s in orphans[:10])}{' ...' if len(orphans) > 10 else ''}); "
                         "they are not used.")
 
+    def size_check(path: Path, size) -> None:
+        cam = path.parent.name
+        w, h = rig.cameras[cam].intrinsics.size
+        if tuple(size) != (w, h):
+            raise CalibrationInputError(
+                f"image {path} is {size[0]}x{size[1]} pixels but camera '{cam}' has intrinsics for "
+                f"{w}x{h}; use images at the calibrated resolution or fix cameras.{cam}.intrinsics.size.")
+
     def loader(path: Path):
         img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if img is None:
             raise CalibrationInputError(f"image {path} cannot be read; replace it with a valid PNG, JPEG or BMP.")
-        cam = path.parent.name
-        w, h = rig.cameras[cam].intrinsics.size
-        if (img.shape[1], img.shape[0]) != (w, h):
-            raise CalibrationInputError(
-                f"image {path} is {img.shape[1]}x{img.shape[0]} pixels but camera '{cam}' has intrinsics for "
-                f"{w}x{h}; use images at the calibrated resolution or fix cameras.{cam}.intrinsics.size.")
+        size_check(path, (img.shape[1], img.shape[0]))
         return img
 
     opts = options or LoadOptions()
     min_corners = opts.min_corners
-    dets = detect_views([j[2] for j in jobs], rig.board, dict(opts.detector_params), workers=opts.workers,
-                        loader=loader, on_done=_ticker(progress, len(jobs)))
+    cache = _cache(folder, opts)
+    results = detect_all([j[2] for j in jobs], rig.board, dict(opts.detector_params), workers=opts.workers,
+                         loader=loader, on_done=_ticker(progress, len(jobs)), cache=cache,
+                         key=lambda p: image_key(p.read_bytes()))
+    for (_, _, f), r in zip(jobs, results):
+        size_check(f, r.image_size)  # views the cache held were not loaded
+    dets = [r.detection for r in results]
+    if cache is not None:
+        cache.save()
+        warnings += cache.notes
     detector = BoardDetector(rig.board, dict(opts.detector_params))
     warnings += detection_warnings(dets, detector, str(img_root))
+    warnings += refused_warnings([(cam, s) for cam, s, _ in jobs], results)
     views = []
     for (cam, s, f), det in zip(jobs, dets):
         g, A = samples[s]
@@ -312,10 +328,13 @@ def dataset_from_session(meta, samples, source: str = "", options: LoadOptions |
     the recording holds. Views the acquisition rejected as blurred or with a high PnP
     reprojection error are left out unless ``use_rejected_views``.
     """
-    from hybrid_handeye.calibrate.detect import BoardDetector, detect_views, detection_warnings
+    from hybrid_handeye.calibrate.detect import BoardDetector, detection_warnings
+    from hybrid_handeye.calibrate.detect_run import detect_all
+    from hybrid_handeye.recordings.detection_cache import image_key
 
     opts = options or LoadOptions()
     min_corners, use_recorded_detections = opts.min_corners, opts.use_recorded_detections
+    cache = _cache(source, opts) if source and Path(source).is_file() else None
 
     rig, cams = session_cameras(meta)
     _check_intrinsics(f"recording {source}", cams)
@@ -330,21 +349,23 @@ def dataset_from_session(meta, samples, source: str = "", options: LoadOptions |
 
     undecodable: list[str] = []
     detected: list = []  # every re-detection, for detection_warnings
+    refused: list[tuple[tuple[str, int], object]] = []
+
+    def size_check(cam: str, s: int, size) -> None:
+        w, h = cams[cam].intrinsics.size
+        if tuple(size) != (w, h):
+            raise CalibrationInputError(
+                f"recording {source}: the images of camera '{cam}' are {size[0]}x{size[1]} pixels (sample "
+                f"{s}) but its intrinsics are for {w}x{h}; the intrinsics do not belong to these images. Record "
+                f"with the camera's calibrated resolution, or fix cameras.{cam}.intrinsics in the rig file.")
 
     def decode(item):
         import cv2
 
         cam, s, data = item
         img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
-        if img is None:
-            undecodable.append(f"{cam}/sample {s}")
-            return None
-        w, h = cams[cam].intrinsics.size
-        if (img.shape[1], img.shape[0]) != (w, h):
-            raise CalibrationInputError(
-                f"recording {source}: the images of camera '{cam}' are {img.shape[1]}x{img.shape[0]} pixels (sample "
-                f"{s}) but its intrinsics are for {w}x{h}; the intrinsics do not belong to these images. Record "
-                f"with the camera's calibrated resolution, or fix cameras.{cam}.intrinsics in the rig file.")
+        if img is not None:
+            size_check(cam, s, (img.shape[1], img.shape[0]))
         return img
 
     tick = _ticker(progress, None)
@@ -352,11 +373,17 @@ def dataset_from_session(meta, samples, source: str = "", options: LoadOptions |
     def flush():
         if not pending:
             return
-        dets = detect_views([(p[0], p[2], p[4]) for p in pending], rig.board, dict(opts.detector_params),
-                            workers=opts.workers, loader=decode, on_done=tick)
-        detected.extend(dets)
-        for (cam, g, s, A, _), det in zip(pending, dets):
-            _add(views, cam, g, s, A, det, min_corners)
+        results = detect_all([(p[0], p[2], p[4]) for p in pending], rig.board, dict(opts.detector_params),
+                             workers=opts.workers, loader=decode, on_done=tick, cache=cache,
+                             key=lambda item: image_key(item[2]))
+        for (cam, g, s, A, _), r in zip(pending, results):
+            if r.unreadable:
+                undecodable.append(f"{cam}/sample {s}")
+                continue
+            size_check(cam, s, r.image_size)  # views the cache held were not decoded
+            detected.append(r.detection)
+            refused.append(((cam, s), r))
+            _add(views, cam, g, s, A, r.detection, min_corners)
         pending.clear()
 
     for smp in samples:
@@ -380,6 +407,10 @@ def dataset_from_session(meta, samples, source: str = "", options: LoadOptions |
                 fallback += 1
             _add(views, cam, g, s, A, cv.detection, min_corners)
     flush()
+    if cache is not None:
+        cache.save()
+        warnings += cache.notes
+    warnings += refused_warnings([w for w, _ in refused], [r for _, r in refused])
     if not table:
         raise NoSamplesError(f"recording {source} holds no samples; record a session with "
                              "'handeye acquire' first.")
@@ -407,6 +438,23 @@ def dataset_from_session(meta, samples, source: str = "", options: LoadOptions |
     return Dataset(board=rig.board, cameras=cams, views=views, samples=table, source=source, not_seen=not_seen,
                    warnings=warnings, image_loader=image_loader, primary_detector=primary, joints=joints,
                    robot={**dict(getattr(meta, "robot", None) or {}), "rig": dict(rig.robot)})
+
+
+def _cache(input_path, opts: LoadOptions):
+    from hybrid_handeye.recordings.detection_cache import DetectionCache
+
+    return DetectionCache(input_path) if opts.detection_cache else None
+
+
+def refused_warnings(where: list[tuple[str, int]], results: list) -> list[str]:
+    """Per camera, the views dropped because the grid a detector found was not the board."""
+    by: dict[str, list[tuple[int, str]]] = {}
+    for (cam, s), r in zip(where, results):
+        if r.detection is None and r.refused:
+            by.setdefault(cam, []).append((s, r.refused))
+    return [f"camera '{cam}': {len(items)} view(s) dropped because the grid found is not the board (samples "
+            f"{', '.join(str(s) for s, _ in items[:10])}{' ...' if len(items) > 10 else ''}; e.g. sample "
+            f"{items[0][0]}: {items[0][1]})." for cam, items in by.items()]
 
 
 def _ticker(progress, total: int | None) -> Callable[[], None] | None:

@@ -32,10 +32,8 @@ corners as detected.
 
 from __future__ import annotations
 
-import os
 import threading
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,6 +62,8 @@ class ViewResult:
 
     detection: Detection | None
     refused: str = ""
+    unreadable: bool = False  # the image could not be decoded
+    image_size: tuple[int, int] | None = None  # (width, height) of the image detected in
 
 
 def _gray(image: np.ndarray) -> np.ndarray:
@@ -431,42 +431,15 @@ def sharpness(image: np.ndarray) -> float:
     return float(cv2.Laplacian(_gray(image), cv2.CV_64F).var())
 
 
-def default_workers() -> int:
-    return max(1, os.cpu_count() or 1)
-
-
 def detect_views(images: Iterable, spec: BoardSpec, detector_params: dict | None = None,
                  workers: int | None = None,
                  loader: Callable | None = None, on_done: Callable[[], None] | None = None) -> list[Detection | None]:
-    """Detect the board in many images, in parallel threads (OpenCV releases the GIL).
+    """Detect the board in many images (:func:`calibrate.detect_run.detect_all`, without a cache).
 
     ``images`` yields decoded arrays, encoded image bytes, or anything ``loader`` turns into an
     array (e.g. a path with ``loader=cv2.imread``). Returns one Detection or None per input, in
-    order. ``workers=None`` uses every core; with several workers OpenCV's own threading is
-    turned off for the duration so the workers do not oversubscribe the cores. ``on_done()`` is
-    called after each image (from the worker threads: progress).
+    order. ``workers=None`` uses every core. ``on_done()`` is called after each image (progress).
     """
-    import cv2
+    from hybrid_handeye.calibrate.detect_run import detect_all
 
-    items: Sequence = list(images)
-    detector = BoardDetector(spec, detector_params)
-    workers = default_workers() if workers is None else max(1, int(workers))
-
-    def one(item):
-        img = loader(item) if loader is not None else item
-        if isinstance(img, bytes | bytearray | memoryview):
-            img = cv2.imdecode(np.frombuffer(img, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
-        det = None if img is None else detector(img)
-        if on_done is not None:
-            on_done()
-        return det
-
-    if workers == 1 or len(items) <= 1:
-        return [one(it) for it in items]
-    old = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    try:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            return list(pool.map(one, items))
-    finally:
-        cv2.setNumThreads(old)
+    return [r.detection for r in detect_all(images, spec, detector_params, workers, loader, on_done)]
