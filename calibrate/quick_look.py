@@ -2,8 +2,9 @@
 
 A chessboard: the classic ``cv2.findChessboardCorners`` with ``FAST_CHECK`` on a copy whose long
 side is at most :data:`QUICK_SIDE_PX` (a few ms), then, when that finds nothing,
-``findChessboardCornersSB`` with ``NORMALIZE_IMAGE`` on the same copy (dark views, which
-``FAST_CHECK`` passes over; a tenth of a full-size call), then
+``findChessboardCornersSB`` with ``NORMALIZE_IMAGE`` (dark views, which ``FAST_CHECK`` passes
+over) and without it (small boards, which the normalisation loses) on the same copy (each a
+tenth of a full-size call), then
 the classic check at full size (a board too small for the copy); a
 ChArUco board: the board's markers on that copy, then at full size down to the smallest marker
 any fallback accepts. Where neither finds
@@ -46,8 +47,9 @@ def chessboard_roi(gray: np.ndarray, nx: int, ny: int) -> tuple[int, int, int, i
     small, scale = _small(gray)
     ok, c = cv2.findChessboardCorners(small, (nx, ny), flags=cv2.CALIB_CB_ADAPTIVE_THRESH
                                       | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK)
-    if not ok or c is None:
-        ok, c = cv2.findChessboardCornersSB(small, (nx, ny), flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+    for flags in (cv2.CALIB_CB_NORMALIZE_IMAGE, 0):  # normalised: dark views; without: small boards
+        if not ok or c is None:
+            ok, c = cv2.findChessboardCornersSB(small, (nx, ny), flags=flags)
     if (not ok or c is None) and scale < 1.0:  # a board too small for the copy
         scale = 1.0
         ok, c = cv2.findChessboardCorners(gray, (nx, ny), flags=cv2.CALIB_CB_ADAPTIVE_THRESH

@@ -1,6 +1,6 @@
 """``handeye inspect REC.mcap``: a plain-text summary of a recording: format version, finished or
 not, time span, robot and cameras, groups with samples per group, detections per camera, missing
-or rejected views, events and warnings. Reads no images."""
+or rejected views, events and warnings, and what the detection cache holds for it. Reads no images."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import argparse
 import re
 from datetime import UTC, datetime
 
+from hybrid_handeye.recordings import detection_cache
 from hybrid_handeye.recordings.model import group_number
 
 MAX_PROBLEMS = 40
@@ -82,6 +83,7 @@ def summary(rec, limit: int | None = MAX_PROBLEMS) -> str:
     else:
         lines.append(f"time span    started {_utc(meta.start_time_ns)}, nothing recorded")
     lines.append(f"software     hybrid-handeye {meta.software_version}")
+    lines.append(f"detections   cached: {detection_cache.describe(rec.path)}")
     robot = meta.robot or {}
     rparts = [str(robot.get("model", "unknown model"))]
     if robot.get("controller_version"):
