@@ -218,6 +218,7 @@ def load_capture_folder(folder: str | Path, options: LoadOptions | None = None, 
         if det is None or det.count < min_corners:
             continue
         views.append(View(cam, g, s, A, det.corner_ids, det.corners_px, image_ref=str(f), detector=det.detector))
+    views = _consistent(views, rig.cameras, rig.board, warnings)
     if not views:
         firsts = {}
         for cam, _, f in jobs:
@@ -410,6 +411,7 @@ def dataset_from_session(meta, samples, source: str = "", options: LoadOptions |
     if cache is not None:
         cache.save()
         warnings += cache.notes
+    views = _consistent(views, cams, rig.board, warnings)
     warnings += refused_warnings([w for w, _ in refused], [r for _, r in refused])
     if not table:
         raise NoSamplesError(f"recording {source} holds no samples; record a session with "
@@ -438,6 +440,15 @@ def dataset_from_session(meta, samples, source: str = "", options: LoadOptions |
     return Dataset(board=rig.board, cameras=cams, views=views, samples=table, source=source, not_seen=not_seen,
                    warnings=warnings, image_loader=image_loader, primary_detector=primary, joints=joints,
                    robot={**dict(getattr(meta, "robot", None) or {}), "rig": dict(rig.robot)})
+
+
+def _consistent(views: list[View], cameras, board: BoardSpec, warnings: list[str]) -> list[View]:
+    """The views that fit the arm's motion (calibrate.view_consistency); the others are said in ``warnings``."""
+    from hybrid_handeye.calibrate.view_consistency import check_views, consistency_warnings
+
+    c = check_views(views, dict(cameras), board)
+    warnings += consistency_warnings(c)
+    return c.views
 
 
 def _cache(input_path, opts: LoadOptions):
