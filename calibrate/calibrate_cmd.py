@@ -40,7 +40,7 @@ def add_arguments(parser) -> None:
                      help="static: the board stands still within each group (default); tool: the board is "
                           "fixed to the tool and only fixed cameras see it")
     img.add_argument("--workers", type=int, default=None, metavar="N",
-                     help="board detection threads (default: all cores)")
+                     help="board detection worker processes (default: all cores)")
     img.add_argument("--detector-param", action="append", default=[], metavar="KEY=VALUE",
                      help="an OpenCV aruco/ChArUco detector parameter (repeatable), or refine_window=PX")
     img.add_argument("--use-recorded-detections", action="store_true",

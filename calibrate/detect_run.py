@@ -87,10 +87,13 @@ def _run(todo: list[int], workers: int, on_done) -> dict[int, ViewResult]:
     old = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
-        with pool:
-            for k, r in zip(todo, pool.map(_one, todo, chunksize=1)):
-                done(k, r)
+        for k, r in zip(todo, pool.map(_one, todo, chunksize=1)):
+            done(k, r)
+    except BaseException:  # a bad image (a user error) or an interrupt: do not wait for the other views
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
     finally:
+        pool.shutdown(wait=True)
         cv2.setNumThreads(old)
     return out
 
