@@ -110,3 +110,29 @@ def test_quick_look_keeps_every_view_of_the_shipped_real_set():
     names = ["0000", "0005", "0012", "0014", "0019"]
     images = [cv2.imread(str(REAL / "images" / "wrist" / f"{n}.jpg"), cv2.IMREAD_GRAYSCALE) for n in names]
     assert _same(spec, images) == len(names)
+
+
+def test_a_cell_view_where_opencv_returns_another_grid():
+    """A 5 x 4-square board on the tool seen by a 1920 x 1080 fixed camera of a simulated cell
+    (drivers.sim renderer: light, blur, noise): findChessboardCornersSB on the whole image returns
+    a grid 47 px off; ours (the quick look's region, and the whole-image path, whose board check
+    refuses that grid before a fallback finds the board) returns the board within 0.3 px."""
+    from hybrid_handeye.drivers.sim.board import BoardTexture, SimBoard
+    from hybrid_handeye.drivers.sim.render import BoardRenderer
+
+    spec = BoardSpec(type="chessboard", squares=(5, 4), square_length_m=0.05)
+    Kc = np.array([[1400.0, 0, 960], [0, 1400.0, 540], [0, 0, 1]])
+    dist = np.array([-0.05, 0.02, 0, 0, 0])
+    R = tf.exp_so3(np.array([0.76936307, 0.84226714, -0.87352865]))
+    t = np.array([0.36364009, 0.28871702, 2.43581527])
+    r = BoardRenderer(1920, 1080, Kc, dist, BoardTexture(SimBoard.from_config(spec.to_dict())), noise_sigma=2.0,
+                      seed=3)
+    img = r.render(tf.make_T(R, t))
+    _, pts = object_points(spec)
+    truth = cv2.projectPoints(pts, cv2.Rodrigues(R)[0], t, Kc, dist)[0].reshape(-1, 2)
+    ok, c = cv2.findChessboardCornersSB(img, (4, 3), flags=2 | 16 | 32)
+    g = c.reshape(3, 4, 2)
+    assert ok and min(np.abs(x.reshape(-1, 2) - truth).max() for x in (g, g[::-1, ::-1], g[::-1], g[:, ::-1])) > 20
+    for params in ({}, {"quick_look": False}):
+        det = BoardDetector(spec, params)(img)
+        assert det is not None and np.abs(det.corners_px - truth[det.corner_ids]).max() < 0.3
