@@ -52,7 +52,7 @@ def test_second_load_uses_the_cache_and_gives_identical_views(folder, counted):
     second = load_capture_folder(folder, LoadOptions(workers=1))
     assert counted[0] == n_images  # nothing detected again
     assert _views(second) == _views(first)
-    uncached = load_capture_folder(folder, LoadOptions(workers=1, detection_cache=False))
+    uncached = load_capture_folder(folder, LoadOptions(workers=2, detection_cache=False))  # worker processes
     assert _views(uncached) == _views(first)
     unique = len({detection_cache.image_key(f.read_bytes()) for f in (folder / "images").rglob("*.png")})
     assert detection_cache.describe(folder).startswith(f"{folder.resolve() / '.handeye-cache' / 'detections.txt'}: "
@@ -113,3 +113,28 @@ def test_unwritable_input_caches_in_the_user_cache_dir(folder, counted):
     second = load_capture_folder(folder, LoadOptions(workers=1))
     assert counted[0] == n and _views(second) == _views(first)
     assert "user-cache" in detection_cache.describe(folder)
+
+
+def test_inspect_says_what_is_cached(tmp_path, monkeypatch, counted):
+    """``handeye inspect`` names the recording's cache and what it holds; a second load of the
+    recording detects nothing and gives the same views."""
+    import shutil
+    from pathlib import Path
+
+    from hybrid_handeye.calibrate.dataset import load_recording
+    from hybrid_handeye.recordings.inspect import summary
+    from hybrid_handeye.recordings.reader import open_recording
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "user-cache"))
+    rec = tmp_path / "sim.mcap"
+    shutil.copy(Path(__file__).resolve().parents[1] / "recordings" / "samples" / "sim_2x10.mcap", rec)
+    with open_recording(rec) as r:
+        assert "detections   cached: none" in summary(r)
+    first = load_recording(rec, LoadOptions(workers=1))
+    n = counted[0]
+    assert n > 0 and (tmp_path / ".handeye-cache" / "sim.mcap.detections.txt").is_file()
+    with open_recording(rec) as r:
+        line = next(x for x in summary(r).splitlines() if x.startswith("detections"))
+    assert "sim.mcap.detections.txt" in line and "image(s)" in line and "detector setup(s)" in line
+    second = load_recording(rec, LoadOptions(workers=2))  # processes: none is started
+    assert counted[0] == n and _views(second) == _views(first)
