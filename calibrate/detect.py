@@ -154,9 +154,10 @@ class BoardDetector:
         gray = _gray(image)
         roi = None
         if self.quick:
+            why = ""
             try:
                 if self.spec.type == "chessboard":
-                    roi = quick_look.chessboard_roi(gray, *self.spec.inner_corners)
+                    roi, why = quick_look.chessboard_roi(gray, *self.spec.inner_corners)
                 else:
                     roi = quick_look.charuco_roi(gray, self.spec, self._aruco())
             except cv2.error as exc:
@@ -165,7 +166,7 @@ class BoardDetector:
                     f"OpenCV's detector refused the detector settings ({settings_text(self._given())}): {msg}. "
                     "Fix or drop the --detector-param values.") from None
             if roi is None:
-                return ViewResult(None)
+                return ViewResult(None, why)
         if self.spec.type == "chessboard":
             return self._chessboard(gray, roi)
         return ViewResult(self._charuco_board(gray, roi))

@@ -1,16 +1,16 @@
 """The quick look: does a view hold the board, and where? Decides before the accurate detector runs.
 
 A chessboard: the classic ``cv2.findChessboardCorners`` with ``FAST_CHECK`` on a copy whose long
-side is at most :data:`QUICK_SIDE_PX` (a few ms), then, when that finds nothing,
-``findChessboardCornersSB`` with ``NORMALIZE_IMAGE`` (dark views, which ``FAST_CHECK`` passes
-over) and without it (small boards, which the normalisation loses) on the same copy (each a
-tenth of a full-size call), then
-the classic check at full size (a board too small for the copy); a
-ChArUco board: the board's markers on that copy, then at full size down to the smallest marker
-any fallback accepts. Where neither finds
-anything the view does not hold the board (no fallback detector runs); otherwise the region of
-interest is the board's extent in the image with a margin (:func:`chessboard_roi`,
-:func:`charuco_roi`), and the accurate detector and its fallbacks run on that crop only.
+side is at most :data:`QUICK_SIDE_PX` (a few ms), then ``findChessboardCornersSB`` on that copy
+with ``NORMALIZE_IMAGE`` (dark views, which ``FAST_CHECK`` passes over) and without it (small
+boards, which the normalisation loses), each a tenth of a full-size call, then SB on a half-size
+copy (a board too small for the first copy). A grid it finds must pass the board check
+(:func:`calibrate.chessboard.board_check`) or the next step is tried. A ChArUco board: the
+board's markers on the copy, then at full size down to the smallest marker any fallback accepts.
+Where the quick look finds nothing the view does not hold the board (no fallback detector runs);
+otherwise the region of interest is the board's extent in the image with a margin
+(:func:`chessboard_roi`, :func:`charuco_roi`), and the accurate detector and its fallbacks run
+on that crop only.
 """
 
 from __future__ import annotations
@@ -39,28 +39,39 @@ def _box(pts: np.ndarray, margin: float, shape) -> tuple[int, int, int, int]:
     return max(0, int(lo[0])), max(0, int(lo[1])), min(w, int(hi[0])), min(h, int(hi[1]))
 
 
-def chessboard_roi(gray: np.ndarray, nx: int, ny: int) -> tuple[int, int, int, int] | None:
-    """``(x0, y0, x1, y1)`` around the chessboard of ``nx`` x ``ny`` inner corners, or None when
-    the quick look sees none."""
+def chessboard_roi(gray: np.ndarray, nx: int, ny: int) -> tuple[tuple[int, int, int, int] | None, str]:
+    """``((x0, y0, x1, y1), "")`` around the chessboard of ``nx`` x ``ny`` inner corners; ``(None,
+    "")`` when the quick look sees no grid, ``(None, why)`` when every grid it saw failed the
+    board check (:func:`calibrate.chessboard.board_check`, on the copy)."""
     import cv2
+    from hybrid_handeye.calibrate.chessboard import board_check
 
     small, scale = _small(gray)
-    ok, c = cv2.findChessboardCorners(small, (nx, ny), flags=cv2.CALIB_CB_ADAPTIVE_THRESH
-                                      | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK)
-    for flags in (cv2.CALIB_CB_NORMALIZE_IMAGE, 0):  # normalised: dark views; without: small boards
-        if not ok or c is None:
-            ok, c = cv2.findChessboardCornersSB(small, (nx, ny), flags=flags)
-    if (not ok or c is None) and scale < 1.0:  # a board too small for the copy
-        scale = 1.0
-        ok, c = cv2.findChessboardCorners(gray, (nx, ny), flags=cv2.CALIB_CB_ADAPTIVE_THRESH
-                                          | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK)
-    if not ok or c is None or len(c) != nx * ny:
-        return None
-    pts = (c.reshape(-1, 2).astype(float) + 0.5) / scale - 0.5
-    g = pts.reshape(ny, nx, 2)
-    spacing = max(float(np.linalg.norm(np.diff(g, axis=1), axis=2).max()),
-                  float(np.linalg.norm(np.diff(g, axis=0), axis=2).max()) if ny > 1 else 0.0)
-    return _box(pts, ROI_MARGIN_SQUARES * spacing + ROI_MARGIN_PX, gray.shape)
+    fast = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
+    steps = [(small, scale, lambda im: cv2.findChessboardCorners(im, (nx, ny), flags=fast))]
+    # normalised: dark views, which FAST_CHECK passes over; without: small boards
+    steps += [(small, scale, lambda im, f=f: cv2.findChessboardCornersSB(im, (nx, ny), flags=f))
+              for f in (cv2.CALIB_CB_NORMALIZE_IMAGE, 0)]
+    if scale < 0.5:  # a board too small for the copy: SB on a half-size one (the classic detector at full
+        # size can take 20 s on a larger chessboard's many squares)
+        half = cv2.resize(gray, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+        steps.append((half, 0.5, lambda im: cv2.findChessboardCornersSB(im, (nx, ny), flags=0)))
+    refused = ""
+    for img, s, find in steps:
+        ok, c = find(img)
+        if not ok or c is None or len(c) != nx * ny:
+            continue
+        pts = c.reshape(-1, 2).astype(float)
+        why = board_check(img, pts, nx, ny)
+        if why:
+            refused = refused or f"the quick look found only {nx} x {ny}-corner grids that are not the board: {why}"
+            continue
+        pts = (pts + 0.5) / s - 0.5
+        g = pts.reshape(ny, nx, 2)
+        spacing = max(float(np.linalg.norm(np.diff(g, axis=1), axis=2).max()),
+                      float(np.linalg.norm(np.diff(g, axis=0), axis=2).max()) if ny > 1 else 0.0)
+        return _box(pts, ROI_MARGIN_SQUARES * spacing + ROI_MARGIN_PX, gray.shape), ""
+    return None, refused
 
 
 def charuco_roi(gray: np.ndarray, spec: BoardSpec, aruco_detectors) -> tuple[int, int, int, int] | None:

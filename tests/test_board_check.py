@@ -50,7 +50,9 @@ def test_the_detector_refuses_the_grid_opencv_returns_and_keeps_the_board():
     ok, _ = cv2.findChessboardCornersSB(distractor, (4, 3), flags=2 | 16 | 32)
     assert ok  # OpenCV's detector returns a grid of the larger board: the case to refuse
     res = BoardDetector(BOARD).detect(distractor)
-    assert res.detection is None and "is not the board" in res.refused
+    assert res.detection is None and "grids that are not the board" in res.refused  # by the quick look
+    res = BoardDetector(BOARD, {"quick_look": False}).detect(distractor)
+    assert res.detection is None and "grid that is not the board" in res.refused  # by the accurate detector
     both = np.minimum(render(BOARD, T_BOARD, size=SIZE), distractor)
     det = BoardDetector(BOARD)(both)
     assert det is not None
