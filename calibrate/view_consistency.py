@@ -35,7 +35,7 @@ class Consistency:
     views: list
     dropped: dict[str, list[tuple[int, float]]]  # camera -> [(sample, angle misfit deg)]
     renumbered: dict[str, list[int]]  # camera -> samples numbered from the opposite corner
-    agree_deg: dict[str, float]  # camera -> the median misfit of its views (the noise)
+    agree_deg: dict[str, float]  # camera -> the median misfit of its views (the noise; the largest of its sets)
 
 
 def _pose(view, spec: BoardSpec, cam: CameraSpec, ids=None):
@@ -110,7 +110,7 @@ def check_views(views: list, cameras: dict[str, CameraSpec], spec: BoardSpec) ->
             M = _misfit(np.array([A[k] for k in ks]), np.array([Ts[k] for k in ks]), model)
             score = _scores(M)
             noise = float(np.median(score))
-            agree[name] = noise
+            agree[name] = max(agree.get(name, 0.0), noise)
             limit = max(FLOOR_DEG, FACTOR * noise)
             for row, k in enumerate(ks):
                 if score[row] <= limit:
