@@ -18,8 +18,12 @@ Every function takes the parameter set (default :data:`UR5`), so one arm can be 
 several: the published nominal one, the factory-calibrated one a controller computes with (the
 nominal one with small deltas) and a perturbed "true" one.
 
-- :func:`fk` (batched over ``q (..., 6)``) and :func:`link_transforms`;
-- :func:`ik_numeric`: damped least squares from a seed, batched, for any parameter set;
+- :func:`fk`, :func:`joint_frames` and :func:`link_transforms`, batched over ``q (..., 6)``: every
+  joint of every configuration in one NumPy pass; :func:`jacobian`, the geometric Jacobian in
+  closed form from the joint frames;
+- :func:`ik_numeric`: damped least squares (Newton steps through :func:`jacobian`) from a seed,
+  batched, for any parameter set; :func:`ik_branches`: the UR structure's closed form for many
+  poses and all eight branches at once (what a path follows);
 - :class:`ArmError`: how a real arm departs from its nominal model: the true parameter set is the
   nominal one perturbed once per arm (:meth:`ArmError.perturb`), and every pose reading carries
   fresh noise (:meth:`ArmError.read`);
@@ -169,49 +173,50 @@ _REFINE_ITERATIONS = 20  # numeric steps from the UR-structure part's solution (
 
 # ---------------------------------------------------------------- forward ---------------------------------
 def link_transforms(q, params: DHParameters = UR5) -> np.ndarray:
-    """The six link transforms ``T_{i-1}_i`` for joints ``q`` (..., 6): shape (..., 6, 4, 4)."""
+    """The six link transforms ``T_{i-1}_i`` for joints ``q`` (..., 6): shape (..., 6, 4, 4), every
+    joint of every configuration in one pass."""
     q = np.asarray(q, dtype=float)
     if q.shape[-1:] != (6,):
         raise ValueError(f"six-joint kinematics needs 6 joint angles, got shape {q.shape}")
-    shape = q.shape[:-1]
-    qf = q.reshape(-1, 6)
-    n = qf.shape[0]
-    a, d, th0 = params.a, params.d, params.theta0
+    theta = q + np.asarray(params.theta0)
+    ct, st = np.cos(theta), np.sin(theta)
     alpha = np.asarray(params.alpha)
     ca, sa = np.cos(alpha), np.sin(alpha)
-    out = np.zeros((n, 6, 4, 4))
-    for i in range(6):
-        ct, st = np.cos(qf[:, i] + th0[i]), np.sin(qf[:, i] + th0[i])
-        Ti = out[:, i]
-        Ti[:, 0, 0] = ct
-        Ti[:, 0, 1] = -st * ca[i]
-        Ti[:, 0, 2] = st * sa[i]
-        Ti[:, 0, 3] = a[i] * ct
-        Ti[:, 1, 0] = st
-        Ti[:, 1, 1] = ct * ca[i]
-        Ti[:, 1, 2] = -ct * sa[i]
-        Ti[:, 1, 3] = a[i] * st
-        Ti[:, 2, 1] = sa[i]
-        Ti[:, 2, 2] = ca[i]
-        Ti[:, 2, 3] = d[i]
-        Ti[:, 3, 3] = 1.0
-    return out.reshape(shape + (6, 4, 4))
+    a, d = np.asarray(params.a), np.asarray(params.d)
+    out = np.zeros(q.shape + (4, 4))
+    out[..., 0, 0] = ct
+    out[..., 0, 1] = -st * ca
+    out[..., 0, 2] = st * sa
+    out[..., 0, 3] = a * ct
+    out[..., 1, 0] = st
+    out[..., 1, 1] = ct * ca
+    out[..., 1, 2] = -ct * sa
+    out[..., 1, 3] = a * st
+    out[..., 2, 1] = sa
+    out[..., 2, 2] = ca
+    out[..., 2, 3] = d
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def joint_frames(q, params: DHParameters = UR5) -> np.ndarray:
+    """The frames of the chain for joints ``q`` (..., 6): (..., 7, 4, 4) (base, after joint 1, ...,
+    the flange), the product of :func:`link_transforms` taken over all configurations at once."""
+    links = link_transforms(q, params)
+    out = np.empty(links.shape[:-3] + (7, 4, 4))
+    out[..., 0, :, :] = np.eye(4)
+    out[..., 1, :, :] = links[..., 0, :, :]
+    for i in range(1, 6):
+        out[..., i + 1, :, :] = out[..., i, :, :] @ links[..., i, :, :]
+    return out
 
 
 def fk(q, params: DHParameters = UR5, frames: bool = False):
     """``T_base_flange`` for joints ``q`` (..., 6): (..., 4, 4); with ``frames`` also the joint
     frames (..., 7, 4, 4) (base, after joint 1, ..., flange)."""
-    q = np.asarray(q, dtype=float)
-    shape = q.shape[:-1]
-    links = link_transforms(q, params).reshape(-1, 6, 4, 4)
-    T = np.tile(np.eye(4), (links.shape[0], 1, 1))
-    out = [T]
-    for i in range(6):
-        T = T @ links[:, i]
-        out.append(T)
-    if frames:
-        return T.reshape(shape + (4, 4)), np.stack(out, axis=1).reshape(shape + (7, 4, 4))
-    return T.reshape(shape + (4, 4))
+    F = joint_frames(q, params)
+    T = F[..., 6, :, :]
+    return (T, F) if frames else T.copy()
 
 
 def _wrap(x):
@@ -219,24 +224,35 @@ def _wrap(x):
 
 
 # ---------------------------------------------------------------- numeric inverse -------------------------
+def jacobian(q, params: DHParameters = UR5, tcp_in_flange=None) -> tuple[np.ndarray, np.ndarray]:
+    """The geometric Jacobian at joints ``q`` (..., 6), in closed form from the joint frames (joint
+    ``i`` turns about its frame's z axis ``z_i`` through ``p_i``: the tool point moves at
+    ``z_i x (p - p_i)``, the tool turns at ``z_i``): ``(J (..., 6, 6), T (..., 4, 4))``, rows
+    ``[v; w]`` in the base frame (``[dp, dphi]`` with ``R = exp(dphi) R0``), columns the joints, for
+    the flange or the point ``tcp_in_flange`` (3,) of the flange frame; ``T`` is T_base_flange."""
+    F = joint_frames(q, params)
+    T = F[..., 6, :, :]
+    p = T[..., :3, 3] if tcp_in_flange is None else T[..., :3, :3] @ np.asarray(tcp_in_flange, float) + T[..., :3, 3]
+    z = F[..., :6, :3, 2]  # joint axes (..., 6, 3)
+    Jv = np.cross(z, p[..., None, :] - F[..., :6, :3, 3])
+    return np.swapaxes(np.concatenate([Jv, z], axis=-1), -1, -2), T
+
+
 def ik_numeric(T_target, q_seed, params: DHParameters = UR5, iterations: int = 100, damping: float = 1e-3):
-    """Damped least-squares inverse of :func:`fk` (the flange), batched: ``(q (N, 6), pose error
-    (N,))``, the error being |dp| (m) + |dphi| (rad) of the last iterate; ``q`` wrapped to [-pi, pi)."""
+    """Damped least-squares inverse of :func:`fk` (the flange), batched, Newton steps through the
+    closed-form :func:`jacobian`: ``(q (N, 6), pose error (N,))``, the error being |dp| (m) +
+    |dphi| (rad) of the last iterate; ``q`` wrapped to [-pi, pi)."""
     T_target = np.asarray(T_target, dtype=float).reshape(-1, 4, 4)
     q = np.broadcast_to(np.asarray(q_seed, dtype=float), (T_target.shape[0], 6)).copy()
     err = np.full(T_target.shape[0], np.inf)
     for _ in range(iterations):
-        T, F = fk(q, params, frames=True)
+        J, T = jacobian(q, params)
         dp = T_target[:, :3, 3] - T[:, :3, 3]
         dphi = tf.log_so3(T_target[:, :3, :3] @ np.swapaxes(T[:, :3, :3], 1, 2))
         e = np.concatenate([dp, dphi], axis=1)
         err = np.linalg.norm(dp, axis=1) + np.linalg.norm(dphi, axis=1)
         if np.all(err < 1e-10):
             break
-        z = F[:, :6, :3, 2]  # joint axes (N, 6, 3)
-        p = F[:, :6, :3, 3]
-        Jv = np.cross(z, T[:, None, :3, 3] - p)  # (N, 6, 3)
-        J = np.concatenate([Jv, z], axis=2).transpose(0, 2, 1)  # (N, 6 rows, 6 joints)
         JJt = J @ J.transpose(0, 2, 1) + damping**2 * np.eye(6)
         dq = np.einsum("nji,nj->ni", J, np.linalg.solve(JJt, e[..., None])[..., 0])
         step = np.linalg.norm(dq, axis=1, keepdims=True)
@@ -249,57 +265,68 @@ def ik_analytic(T_base_flange, params: DHParameters = UR5, q6_hint: float = 0.0)
     """All (up to 8) joint solutions of an arm of the UR structure for ``T_base_flange``, each
     wrapped to [-pi, pi); shape (n, 6), n = 0 when the pose is out of reach. At a wrist
     singularity (sin q5 = 0) q6 is free: the solutions take ``q6 = q6_hint``."""
+    T06 = np.asarray(T_base_flange, dtype=float)
+    q, ok = ik_branches(T06, params, q6_hint)
+    return _solutions_reaching(q[ok], T06, params)
+
+
+def ik_branches(T_base_flange, params: DHParameters = UR5, q6_hint: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """The closed-form inverse of an arm of the UR structure for poses ``T_base_flange``
+    (..., 4, 4), every branch of every pose at once: ``(q (..., 8, 6), valid (..., 8))``, branch
+    ``b`` = shoulder (``b // 4``: +psi, -psi) x wrist (``b // 2 % 2``: q5 >= 0, < 0) x elbow
+    (``b % 2``: q3 >= 0, < 0), wrapped to [-pi, pi); ``valid`` False where the pose is out of
+    reach on that branch (its ``q`` is then meaningless). Unchecked by forward kinematics; a
+    branch followed along a path changes continuously except through a singularity."""
     if not params.ur_structure:
         raise ValueError("the analytic inverse needs an arm of the UR structure "
                          "(see DHParameters.ur_structure); use ik_numeric")
     T06 = np.asarray(T_base_flange, dtype=float)
-    zero = DHParameters(params.a, params.d, params.alpha)  # solve for the DH angles q + theta0
-
-    def link(i: int, angle: float) -> np.ndarray:
-        q = np.zeros(6)
-        q[i] = angle
-        return link_transforms(q, zero)[i]
-
+    shape = T06.shape[:-2]
+    T06 = T06.reshape(-1, 1, 4, 4)
     d4, d6 = params.d[3], params.d[5]
     a2, a3 = params.a[1], params.a[2]
-    th0 = np.asarray(params.theta0)
-    p06 = T06[:3, 3]
-    p05 = p06 - d6 * T06[:3, 2]
-    r = np.hypot(p05[0], p05[1])
-    if r < abs(d4) - 1e-12:
-        return np.zeros((0, 6))
-    phi = np.arctan2(p05[1], p05[0])
-    psi = np.arccos(np.clip(d4 / r, -1.0, 1.0))
-    candidates = []
-    T60 = tf.inv_T(T06)
-    for s1 in (1.0, -1.0):
-        q1 = phi + s1 * psi + np.pi / 2
-        c1, sn1 = np.cos(q1), np.sin(q1)
-        c5 = (p06[0] * sn1 - p06[1] * c1 - d4) / d6
-        if abs(c5) > 1.0 + 1e-9:
-            continue
-        q5_base = np.arccos(np.clip(c5, -1.0, 1.0))
-        for s5 in (1.0, -1.0):
-            q5 = s5 * q5_base
-            sn5 = np.sin(q5)
-            if abs(sn5) < 1e-10:
-                q6 = q6_hint + th0[5]
-            else:
-                X, Y = T60[:3, 0], T60[:3, 1]
-                q6 = np.arctan2((-X[1] * sn1 + Y[1] * c1) / sn5, (X[0] * sn1 - Y[0] * c1) / sn5)
-            T14 = tf.inv_T(link(0, q1)) @ T06 @ tf.inv_T(link(4, q5) @ link(5, q6))
-            px, py = T14[0, 3], T14[1, 3]  # joints 2-4 move in frame 1's x-y plane
-            c3 = (px * px + py * py - a2 * a2 - a3 * a3) / (2 * a2 * a3)
-            if abs(c3) > 1.0 + 1e-9:
-                continue
-            q3_base = np.arccos(np.clip(c3, -1.0, 1.0))
-            for s3 in (1.0, -1.0):
-                q3 = s3 * q3_base
-                q2 = np.arctan2(py, px) - np.arctan2(a3 * np.sin(q3), a2 + a3 * np.cos(q3))
-                T34 = tf.inv_T(link(1, q2) @ link(2, q3)) @ T14
-                q4 = np.arctan2(T34[1, 0], T34[0, 0])
-                candidates.append(_wrap(np.array([q1, q2, q3, q4, q5, q6]) - th0))
-    return _solutions_reaching(np.array(candidates).reshape(-1, 6), T06, params)
+    p06 = T06[..., :3, 3]
+    p05 = p06 - d6 * T06[..., :3, 2]
+    r = np.hypot(p05[..., 0], p05[..., 1])
+    ok = r >= abs(d4) - 1e-12
+    phi = np.arctan2(p05[..., 1], p05[..., 0])
+    psi = np.arccos(np.clip(d4 / np.where(ok, r, 1.0), -1.0, 1.0))
+    s1, s5, s3 = (np.array([1.0, 1.0, 1.0, 1.0, -1.0, -1.0, -1.0, -1.0]),
+                  np.array([1.0, 1.0, -1.0, -1.0] * 2), np.array([1.0, -1.0] * 4))
+    q1 = phi + s1 * psi + np.pi / 2
+    c1, sn1 = np.cos(q1), np.sin(q1)
+    c5 = (p06[..., 0] * sn1 - p06[..., 1] * c1 - d4) / d6
+    ok = ok & (np.abs(c5) <= 1.0 + 1e-9)
+    q5 = s5 * np.arccos(np.clip(c5, -1.0, 1.0))
+    sn5 = np.sin(q5)
+    T60 = tf.inv_T(T06[:, 0])[:, None]
+    X, Y = T60[..., :3, 0], T60[..., :3, 1]
+    singular = np.abs(sn5) < 1e-10
+    sn5s = np.where(singular, 1.0, sn5)
+    q6 = np.where(singular, q6_hint + params.theta0[5],
+                  np.arctan2((-X[..., 1] * sn1 + Y[..., 1] * c1) / sn5s, (X[..., 0] * sn1 - Y[..., 0] * c1) / sn5s))
+    T14 = tf.inv_T(_link_at(params, 0, q1)) @ T06 @ tf.inv_T(_link_at(params, 4, q5) @ _link_at(params, 5, q6))
+    px, py = T14[..., 0, 3], T14[..., 1, 3]  # joints 2-4 move in frame 1's x-y plane
+    c3 = (px * px + py * py - a2 * a2 - a3 * a3) / (2 * a2 * a3)
+    ok = ok & (np.abs(c3) <= 1.0 + 1e-9)
+    q3 = s3 * np.arccos(np.clip(c3, -1.0, 1.0))
+    q2 = np.arctan2(py, px) - np.arctan2(a3 * np.sin(q3), a2 + a3 * np.cos(q3))
+    T34 = tf.inv_T(_link_at(params, 1, q2) @ _link_at(params, 2, q3)) @ T14
+    q4 = np.arctan2(T34[..., 1, 0], T34[..., 0, 0])
+    q = _wrap(np.stack([q1, q2, q3, q4, q5, q6], axis=-1) - np.asarray(params.theta0))
+    return q.reshape(shape + (8, 6)), ok.reshape(shape + (8,))
+
+
+def _link_at(params: DHParameters, i: int, angle) -> np.ndarray:
+    """Link ``i``'s transform at DH angles ``angle`` (..., the joint zero offset included): (..., 4, 4)."""
+    ct, st = np.cos(angle), np.sin(angle)
+    ca, sa = math.cos(params.alpha[i]), math.sin(params.alpha[i])
+    out = np.zeros(np.shape(angle) + (4, 4))
+    out[..., 0, 0], out[..., 0, 1], out[..., 0, 2], out[..., 0, 3] = ct, -st * ca, st * sa, params.a[i] * ct
+    out[..., 1, 0], out[..., 1, 1], out[..., 1, 2], out[..., 1, 3] = st, ct * ca, -ct * sa, params.a[i] * st
+    out[..., 2, 1], out[..., 2, 2], out[..., 2, 3] = sa, ca, params.d[i]
+    out[..., 3, 3] = 1.0
+    return out
 
 
 def _solutions_reaching(q: np.ndarray, T06: np.ndarray, params: DHParameters) -> np.ndarray:
