@@ -19,7 +19,10 @@ interpolates the position on a straight line and the orientation along the short
 The ball around the start position and the box are convex, and a ball of rotations of radius
 below 90 degrees is geodesically convex, so a linear move between two poses inside the
 envelope stays inside it. The limiter therefore refuses a move when the target *or the pose
-the robot is at now* is outside.
+the robot is at now* is outside. With a path checker (``paths``, :mod:`acquire.path_check`: joint
+limits, singularities, joint speed, collisions along the whole path from the joints the arm is at)
+it also refuses a move whose path that checker refuses; the planner checks the same beforehand, so
+a planned move is never refused here.
 """
 
 from __future__ import annotations
@@ -113,6 +116,7 @@ class MotionLimiter:
     T_start: np.ndarray  # TCP pose at connection
     allowed: bool  # --move / motion.allow (always true for the simulated robot)
     commands: list[Command] = field(default_factory=list)
+    paths: object | None = None  # acquire.path_check.PathChecker: every move's whole path (None: ends only)
 
     def __post_init__(self) -> None:
         self.T_start = np.asarray(self.T_start, dtype=float)
@@ -172,12 +176,18 @@ class MotionLimiter:
         if problem:
             raise LimitViolation(f"refused move to {_fmt(tf.pose6_from_T(T)) if T.shape == (4, 4) else T}: "
                                  f"{problem}. Nothing was sent to the robot.")
-        here = self.robot.state().T_base_tcp
+        now = self.robot.state()
+        here = now.T_base_tcp
         problem = self.violation(here, slack=True)
         if problem:
             raise LimitViolation(f"refused move: the robot is now outside the envelope ({problem}); a linear "
                                  "move from there could leave it. Jog the arm back inside and resume.")
         s, a = self.capped(speed, acceleration)
+        if self.paths is not None:
+            verdict = self.paths.check(now.joints, T, here, speed_m_s=s)
+            if not verdict.ok:
+                raise LimitViolation(f"refused move to {_fmt(tf.pose6_from_T(T))}: path check: {verdict.reason}. "
+                                     "Nothing was sent to the robot.")
         self.commands.append(Command(T.copy(), s, a))
         self.robot.move_to(T, s, a)
 

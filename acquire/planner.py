@@ -8,7 +8,12 @@ distance the operator chose, and the rotation axes (the screw axes AXB = YC need
 non-parallel) are spread over a hemisphere of directions around the view, alternating in sign.
 
 A pose the envelope or the robot refuses is tried again with a smaller angle, the other sign,
-and then a fresh axis; a plan that cannot find enough poses says so in ``notes``.
+and then a fresh axis; a plan that cannot find enough poses says so in ``notes``. Given a path
+checker (:mod:`acquire.path_check`) and the joints the arm is at, every move of the plan, in the
+order it is visited and back to the home pose, is then checked along its whole path; a move the
+checker refuses is replaced by one with the same information (the same axis or one within
+:data:`NEARBY_AXIS_DEG` of it, an angle in the plan's range) whose path passes, never sent; what
+was refused and why is in ``rejected``.
 
 Rig file section ``plan:`` (all optional)::
 
@@ -99,6 +104,9 @@ class Plan:
     angles_deg: list[float]  # signed rotation angle per target
     pivot_base: np.ndarray  # the point the rotations turn about
     notes: list[str] = field(default_factory=list)  # why candidates were dropped / too few poses
+    rejected: list[str] = field(default_factory=list)  # moves the path checker refused, why, and what replaced them
+    joints: list[np.ndarray] = field(default_factory=list)  # the joints at each target, from the path check
+    returns_home: bool = True  # the path from the last target back to the home pose passes
 
 
 def spread_axes(n: int, rng: np.random.Generator) -> np.ndarray:
@@ -145,15 +153,26 @@ def _visible_fraction(P_cam: np.ndarray, view: BoardView) -> float:
     return float(np.mean(inside))
 
 
+@dataclass(frozen=True)
+class PathStart:
+    """Where the arm is when a plan starts (its TCP pose and joints) and the path checker its
+    moves must pass (:class:`acquire.path_check.PathChecker`)."""
+
+    T_base_tcp: np.ndarray
+    joints: np.ndarray
+    checker: Any
+
+
 def plan_group(T_home: np.ndarray, T_tcp_cam: np.ndarray, view: BoardView, settings: PlanSettings,
                admissible: Callable[[np.ndarray], str | None], rng: np.random.Generator | int | None = None,
-               n: int | None = None) -> Plan:
+               n: int | None = None, path: PathStart | None = None) -> Plan:
     """The arm poses (T_base_tcp) of one group.
 
-    ``T_home``: the TCP pose the group starts from; ``T_tcp_cam``: the best guess of the wrist
-    camera's mount; ``view``: the board as the wrist camera sees it at ``T_home``;
+    ``T_home``: the TCP pose the group starts from and returns to; ``T_tcp_cam``: the best guess
+    of the wrist camera's mount; ``view``: the board as the wrist camera sees it at ``T_home``;
     ``admissible(T)``: None when the robot may go to ``T`` (the limiter's envelope and the
-    robot's reachability), else the reason. ``n`` defaults to ``settings.moves_per_group``."""
+    robot's reachability), else the reason. ``n`` defaults to ``settings.moves_per_group``.
+    ``path``: where the arm is and the checker every move's path must pass (module docstring)."""
     rng = np.random.default_rng(rng)
     n = settings.moves_per_group if n is None else int(n)
     T_home = np.asarray(T_home, dtype=float)
@@ -202,7 +221,87 @@ def plan_group(T_home: np.ndarray, T_tcp_cam: np.ndarray, view: BoardView, setti
         plan.notes.append(f"found {len(plan.targets)} of {n} poses; refused candidates: "
                           + "; ".join(f"{r} (x{c})" for r, c in worst))
     _order_by_travel(plan, T_home)
+    if path is not None:
+        _check_paths(plan, T_home, path, check, settings, rng)
     return plan
+
+
+NEARBY_AXIS_DEG = (10.0, 20.0)  # how far a replacement's axis may turn from the refused move's
+NEARBY_TRIES = 6  # directions tried at each of those angles
+
+
+def _replacements(axis: np.ndarray, angle_deg: float, settings: PlanSettings, rng: np.random.Generator):
+    """(axis, signed angle) pairs with the information of a refused move, nearest first: its own
+    axis at the other sign and at smaller angles down to the floor, then axes turned by
+    :data:`NEARBY_AXIS_DEG` from it at its angle and the other sign."""
+    sign = 1.0 if angle_deg >= 0 else -1.0
+    a = abs(angle_deg)
+    yield axis, -sign * a
+    while a * 0.8 >= settings.floor_angle_deg - 1e-9:
+        a *= 0.8
+        yield axis, sign * a
+        yield axis, -sign * a
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(axis, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    for dev in NEARBY_AXIS_DEG:
+        for phi in rng.uniform(0, 2 * np.pi) + np.arange(NEARBY_TRIES) * 2 * np.pi / NEARBY_TRIES:
+            d = np.radians(dev)
+            turned = np.cos(d) * axis + np.sin(d) * (np.cos(phi) * e1 + np.sin(phi) * e2)
+            yield turned, sign * abs(angle_deg)
+            yield turned, -sign * abs(angle_deg)
+
+
+def _check_paths(plan: Plan, T_home: np.ndarray, path: PathStart, check: Callable[[np.ndarray], str | None],
+                 settings: PlanSettings, rng: np.random.Generator) -> None:
+    """Walk the plan from ``path``'s start, each move checked along its path (the last also on
+    its way back home); a refused move is replaced (:func:`_replacements`) or dropped."""
+    checker = path.checker
+    T_here, q_here = np.asarray(path.T_base_tcp, float), np.asarray(path.joints, float)
+    kept: list[tuple[np.ndarray, np.ndarray, float, np.ndarray]] = []
+    total = len(plan.targets)
+    for k, (T, axis, ang) in enumerate(zip(plan.targets, plan.axes_base, plan.angles_deg)):
+        last = k == total - 1
+
+        def leg(T_to, q_from=q_here, T_from=T_here, last=last):
+            v = checker.check(q_from, T_to, T_from)
+            if v.ok and last:
+                back = checker.check(v.q_end, T_home, T_to)
+                if not back.ok:
+                    return None, f"on the way back to the home pose: {back.reason}"
+            return v.q_end, v.reason
+
+        q_end, why = leg(T)
+        if why is None:
+            kept.append((T, axis, ang, q_end))
+        else:
+            found = None
+            for ax2, ang2 in _replacements(axis, ang, settings, rng):
+                T2 = rotate_about_point(T_home, ax2, np.radians(ang2), plan.pivot_base)
+                if check(T2) is not None:
+                    continue
+                q2, why2 = leg(T2)
+                if why2 is None:
+                    found = (T2, ax2, ang2, q2)
+                    break
+            label = f"move {k + 1} (turn {ang:+.1f} deg)"
+            if found is None:
+                plan.rejected.append(f"{label}: {why}; no replacement passes, dropped")
+                continue
+            dev = float(np.degrees(np.arccos(np.clip(np.dot(found[1], axis), -1.0, 1.0))))
+            plan.rejected.append(f"{label}: {why}; replaced by a turn of {found[2]:+.1f} deg about an axis "
+                                 f"{dev:.0f} deg from its own")
+            kept.append(found)
+        if kept:
+            T_here, q_here = kept[-1][0], kept[-1][3]
+    plan.returns_home = checker.check(q_here, T_home, T_here).ok
+    plan.targets = [x[0] for x in kept]
+    plan.axes_base = [x[1] for x in kept]
+    plan.angles_deg = [float(x[2]) for x in kept]
+    plan.joints = [x[3] for x in kept]
+    if len(kept) < total:
+        plan.notes.append(f"the path check dropped {total - len(kept)} of {total} moves (no replacement passes)")
 
 
 def _order_by_travel(plan: Plan, T_home: np.ndarray) -> None:

@@ -36,7 +36,8 @@ from hybrid_handeye.acquire.freedrive import freedrive_gave_up, freedrive_group
 from hybrid_handeye.acquire.limiter import MotionLimiter, check_motion_enabled, robot_reachable
 from hybrid_handeye.acquire.live.observer import SessionObserver
 from hybrid_handeye.acquire.operator import place_board
-from hybrid_handeye.acquire.planner import BoardView, Plan, aim_at_board, axis_spread, plan_group
+from hybrid_handeye.acquire.path_check import PathChecker, arm_model_of, board_capsules, camera_capsule
+from hybrid_handeye.acquire.planner import BoardView, PathStart, Plan, aim_at_board, axis_spread, plan_group
 from hybrid_handeye.acquire.progress import camera_pairs, estimate, estimate_lines, group_title, move_line, plan_lines
 from hybrid_handeye.acquire.resume import Resumed, check_output, read_resume, resume_hint, stopped
 from hybrid_handeye.acquire.settings import acquire_settings, rig_where
@@ -104,6 +105,7 @@ class Session:
                 self.summary.truth[name] = np.asarray(cam.true_pose, dtype=float).copy()
         self.writer = None
         self.limiter: MotionLimiter | None = None
+        self.paths: PathChecker | None = None  # every move's whole path (None: the arm has no model here)
         self.reachable: Callable[[np.ndarray], bool | None] | None = None
         self.X_guess: dict[str, np.ndarray] = {}
         self.Y_guess: dict[str, np.ndarray] = {}
@@ -173,6 +175,7 @@ class Session:
             self.reachable = robot_reachable(robot)
             self.observer.started(self.rig, intrinsics, T_start)
             self._init_guesses()
+            self.paths = self._path_checker(robot)
             if self.dry_run:
                 return self._dry_run()
             try:
@@ -199,6 +202,29 @@ class Session:
             return WatchingOperator(lambda: board_pose(self.cameras[name], self.models[name], self.judge,
                                                        self.capture_settings), self.progress)
         return PromptOperator(self.progress)
+
+    def _path_checker(self, robot) -> PathChecker | None:
+        """The path checker of the connected arm (the wrist cameras as capsules on the tool), which
+        the limiter applies to every move; None, with a warning, when the arm has no model here."""
+        model = arm_model_of(robot)
+        if model is None:
+            self.progress(f"  warning: the robot model {robot.info().model!r} has no DH table here: moves are "
+                          "checked at their ends only, not along their paths (joint limits, singularities)")
+            return None
+        tool = [camera_capsule(self.X_guess[w]) for w in self.wrist]
+        checker = PathChecker(model, self.limiter.capped(None, None)[0], tool=tool, envelope=self.limiter.violation)
+        self.limiter.paths = checker
+        return checker
+
+    def _path_start(self, T_base_board: np.ndarray) -> PathStart | None:
+        """Where the arm is now and the checker with the board (at ``T_base_board``) as an obstacle,
+        which the limiter then applies too."""
+        if self.paths is None:
+            return None
+        checker = self.paths.with_obstacles(board_capsules(T_base_board, self.rig.board.size_m))
+        self.limiter.paths = checker
+        st = self._state()
+        return PathStart(st.T_base_tcp, st.joints, checker)
 
     def _init_guesses(self) -> None:
         for name in self.fixed:
@@ -345,7 +371,13 @@ class Session:
         intr = self.rig.cameras[wrist].intrinsics
         width = intr.size[0] if intr else 2 * K[0, 2]
         W = self.Y_guess[fixed] @ cap.sample.views[fixed].T_cam_board
-        best = aim_at_board(W, self.rig.board, self.X_guess[wrist], cap.sample.T_base_tcp, K, width, self._admissible)
+        start = self._path_start(W)
+
+        def admissible(T: np.ndarray) -> str | None:
+            why = self._admissible(T)
+            return why if why or start is None else start.checker.check(start.joints, T, start.T_base_tcp).reason
+
+        best = aim_at_board(W, self.rig.board, self.X_guess[wrist], cap.sample.T_base_tcp, K, width, admissible)
         if best is None:
             self.event("note", group, "cannot turn the wrist camera to the board inside the motion envelope")
             return False
@@ -385,8 +417,14 @@ class Session:
         bv = BoardView(view.T_cam_board, spec.size_m, object_points(spec)[1], intr.K, image_size)
 
         seed = self.plan_settings.seed * 1000003 + gid * 101 + round_
-        plan = plan_group(T_home, self.X_guess[cam], bv, self.plan_settings, self._admissible, rng=seed, n=n)
+        start = self._path_start(T_home @ self.X_guess[cam] @ view.T_cam_board)
+        plan = plan_group(T_home, self.X_guess[cam], bv, self.plan_settings, self._admissible, rng=seed, n=n,
+                          path=start)
         self.observer.planned(gid, plan.targets)
+        self.summary.path_rejected.extend(plan.rejected)
+        for line in plan.rejected:
+            self.event("note", gid, f"path check: {line}")
+            self.progress(f"  path check refused {line}")
         for note in plan.notes:
             self.event("note", gid, f"plan: {note}")
             self.progress(f"  plan: {note}")
@@ -431,7 +469,10 @@ class Session:
                                             " -- rejected, will be replaced"))
                 if got >= self.n_moves:
                     break
-        self._move(T_home, gid)
+        if plan.returns_home:
+            self._move(T_home, gid)
+        else:
+            self.event("note", gid, "the path back to the group's home pose is refused: the arm stays at its last pose")
         return got
 
     def _simulated_hand(self, gid: int, T_home, home: Capture):
@@ -480,6 +521,14 @@ class Session:
         self.summary.planned = [T.copy() for T in plan.targets]
         for line in plan_lines(plan):
             self.progress(line)
+        if self.paths is not None:
+            m = self.paths.margins
+            self.progress(f"path check: {len(plan.rejected)} planned move(s) refused and replaced or dropped (above); "
+                          f"every move listed passes along its whole path at {self.paths.speed_m_s:g} m/s "
+                          f"(joint limits, |sin q5| >= {m.wrist_sin:g}, |sin q3| >= {m.elbow_sin:g}, wrist centre "
+                          f">= {m.shoulder_m:g} m from the shoulder singularity, joint speed <= "
+                          f"{m.joint_speed_fraction * self.paths.arm.max_joint_speed_rad_s:.2f} rad/s, "
+                          f"{1e3 * m.clearance_m:.0f} mm clearance)")
         return self.summary
 
 

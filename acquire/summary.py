@@ -22,6 +22,7 @@ class SessionSummary:
     estimates: list[PairEstimate] = field(default_factory=list)  # the last live calibration
     events: dict[str, int] = field(default_factory=dict)  # count per event kind (fault, retry, skip, ...)
     planned: list[np.ndarray] = field(default_factory=list)  # dry run: the poses that would be visited
+    path_rejected: list[str] = field(default_factory=list)  # planned moves the path check refused, and why
     stopped_early: bool = False  # --target-sigma-mm reached
     resumed: bool = False
     target_sigma_mm: float | None = None
