@@ -224,13 +224,14 @@ def _wrap(x):
 
 
 # ---------------------------------------------------------------- numeric inverse -------------------------
-def jacobian(q, params: DHParameters = UR5, tcp_in_flange=None) -> tuple[np.ndarray, np.ndarray]:
+def jacobian(q, params: DHParameters = UR5, tcp_in_flange=None, frames=None) -> tuple[np.ndarray, np.ndarray]:
     """The geometric Jacobian at joints ``q`` (..., 6), in closed form from the joint frames (joint
     ``i`` turns about its frame's z axis ``z_i`` through ``p_i``: the tool point moves at
     ``z_i x (p - p_i)``, the tool turns at ``z_i``): ``(J (..., 6, 6), T (..., 4, 4))``, rows
     ``[v; w]`` in the base frame (``[dp, dphi]`` with ``R = exp(dphi) R0``), columns the joints, for
-    the flange or the point ``tcp_in_flange`` (3,) of the flange frame; ``T`` is T_base_flange."""
-    F = joint_frames(q, params)
+    the flange or the point ``tcp_in_flange`` (3,) of the flange frame; ``T`` is T_base_flange.
+    ``frames``: :func:`joint_frames` of ``q`` when the caller has them."""
+    F = joint_frames(q, params) if frames is None else frames
     T = F[..., 6, :, :]
     p = T[..., :3, 3] if tcp_in_flange is None else T[..., :3, :3] @ np.asarray(tcp_in_flange, float) + T[..., :3, 3]
     z = F[..., :6, :3, 2]  # joint axes (..., 6, 3)

@@ -207,7 +207,7 @@ class PathChecker:
             return PathVerdict(f"joint {j + 1} would pass its limit ({math.degrees(q[k, j]):+.0f} deg, limits "
                                f"{math.degrees(lo[j]):+.0f}..{math.degrees(hi[j]):+.0f} deg with a "
                                f"{math.degrees(JOINT_LIMIT_MARGIN_RAD):.0f} deg margin)", **common)
-        speed, joint = self._peak_speed(q, T_from, T_to)
+        speed, joint = self._peak_speed(q, F, T_from, T_to)
         common["peak_joint_speed_rad_s"] = speed
         allowed = m.joint_speed_fraction * arm.max_joint_speed_rad_s
         if speed > allowed:
@@ -221,7 +221,7 @@ class PathChecker:
                                **common)
         return PathVerdict(None, q_end=q[-1].copy(), **common)
 
-    def _peak_speed(self, q: np.ndarray, T_from: np.ndarray, T_to: np.ndarray) -> tuple[float, int]:
+    def _peak_speed(self, q: np.ndarray, F: np.ndarray, T_from: np.ndarray, T_to: np.ndarray) -> tuple[float, int]:
         """The fastest joint rate on the path (rad/s) and its joint (0-based)."""
         dp = T_to[:3, 3] - T_from[:3, 3]
         dphi = tf.log_so3(T_to[:3, :3] @ T_from[:3, :3].T)
@@ -230,7 +230,7 @@ class PathChecker:
             return 0.0, 0
         w = max(MIN_ROTATION_RATE_RAD_S, self.speed_m_s)
         rate = min(self.speed_m_s / L if L > 1e-9 else np.inf, w / theta if theta > 1e-9 else np.inf)
-        J, _ = kin.jacobian(q, self.arm.params, self.arm.T_flange_tcp[:3, 3])
+        J, _ = kin.jacobian(q, self.arm.params, self.arm.T_flange_tcp[:3, 3], frames=F)
         twist = np.concatenate([dp, dphi])  # d[p, phi]/ds of the straight line and the slerp
         try:
             dq_ds = np.linalg.solve(J, np.broadcast_to(twist, (len(q), 6))[..., None])[..., 0]
@@ -251,22 +251,22 @@ class PathChecker:
             links[name] = (a, b, c.radius)
             cameras.append(name)
         pairs = list(_APART) + [(c, y) for c in cameras for y in _CAMERA_APART]
-        best, which = math.inf, ""
+        names, A0, A1, B0, B1, R = [], [], [], [], [], []
         for x, y in pairs:
-            ax, bx, rx = links[x]
-            ay, by, ry = links[y]
-            d = float(np.min(segment_distance(ax, bx, ay, by))) - rx - ry
-            if d < best:
-                best, which = d, f"{x} and {y}"
+            names.append(f"{x} and {y}")
+            A0.append(links[x][0]), A1.append(links[x][1]), B0.append(links[y][0]), B1.append(links[y][1])
+            R.append(links[x][2] + links[y][2])
+        n = len(q)
         for ob in self.obstacles:
-            oa, obb = np.asarray(ob.a, float), np.asarray(ob.b, float)
             for x, (ax, bx, rx) in links.items():
-                if x == "the shoulder column":
-                    continue
-                d = float(np.min(segment_distance(ax, bx, oa, obb))) - rx - ob.radius
-                if d < best:
-                    best, which = d, f"{x} and the board"
-        return best, which
+                if x != "the shoulder column":
+                    names.append(f"{x} and the board")
+                    A0.append(ax), A1.append(bx), R.append(rx + ob.radius)
+                    B0.append(np.broadcast_to(np.asarray(ob.a, float), (n, 3)))
+                    B1.append(np.broadcast_to(np.asarray(ob.b, float), (n, 3)))
+        gaps = np.min(segment_distance(np.stack(A0), np.stack(A1), np.stack(B0), np.stack(B1)), axis=1) - R
+        k = int(np.argmin(gaps))
+        return float(gaps[k]), names[k]
 
 
 # capsules not joined to each other (the others touch at a joint): the wrist folded back onto
@@ -325,8 +325,10 @@ def segment_distance(a0, a1, b0, b1) -> np.ndarray:
     """The distance between segments ``a0-a1`` and ``b0-b1`` (broadcast over (..., 3))."""
     a0, a1, b0, b1 = (np.asarray(x, dtype=float) for x in (a0, a1, b0, b1))
     u, v, w = a1 - a0, b1 - b0, a0 - b0
-    a, b, c = np.sum(u * u, -1), np.sum(u * v, -1), np.sum(v * v, -1)
-    d, e = np.sum(u * w, -1), np.sum(v * w, -1)
+    def dot(x, y):
+        return np.einsum("...i,...i->...", x, y)
+
+    a, b, c, d, e = dot(u, u), dot(u, v), dot(v, v), dot(u, w), dot(v, w)
     den = a * c - b * b
     eps = 1e-12
     s = np.where(den > eps * np.maximum(a * c, eps), (b * e - c * d) / np.where(den > 0, den, 1.0), 0.0)
