@@ -53,6 +53,7 @@ JOINT_LIMIT_MARGIN_RAD = math.radians(5.0)
 START_MATCH_RAD = 0.05  # the model's branch must hold the current joints this closely
 UR_JOINT_SPEED_RAD_S = math.pi  # a UR5's (and every CB3's) joint speed limit, 180 deg/s
 MIN_ROTATION_RATE_RAD_S = 1.0  # the slowest tool rotation rate assumed for the speed bound
+GATE_SLACK = 0.1  # the limiter's gate is this much looser than the planner (Margins.relaxed)
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,12 @@ class Margins:
     shoulder_m: float = 0.05  # the wrist centre at least 5 cm from the shoulder singularity's line
     joint_speed_fraction: float = 0.5  # of the arm's joint speed limit
     clearance_m: float = 0.02  # between capsules
+
+    def relaxed(self, k: float = GATE_SLACK) -> Margins:
+        """These margins loosened by ``k`` (the limiter's gate: a move the planner passed with the
+        arm's planned joints still passes from the joints it reports, a hair away)."""
+        return Margins(self.wrist_sin * (1 - k), self.elbow_sin * (1 - k), self.shoulder_m * (1 - k),
+                       self.joint_speed_fraction * (1 + k), self.clearance_m * (1 - k))
 
 
 @dataclass(frozen=True)
@@ -130,6 +137,10 @@ class PathChecker:
 
     def with_obstacles(self, obstacles: list[Capsule]) -> PathChecker:
         return PathChecker(self.arm, self.speed_m_s, self.margins, list(self.tool), list(obstacles), self.envelope)
+
+    def gate(self) -> PathChecker:
+        """The checker with :meth:`Margins.relaxed` margins, for the limiter."""
+        return PathChecker(self.arm, self.speed_m_s, self.margins.relaxed(), self.tool, self.obstacles, self.envelope)
 
     # ------------------------------------------------------------------ the check
     def check(self, q_from, T_to: np.ndarray, T_from: np.ndarray | None = None,

@@ -213,7 +213,7 @@ class Session:
             return None
         tool = [camera_capsule(self.X_guess[w]) for w in self.wrist]
         checker = PathChecker(model, self.limiter.capped(None, None)[0], tool=tool, envelope=self.limiter.violation)
-        self.limiter.paths = checker
+        self.limiter.paths = checker.gate()
         return checker
 
     def _path_start(self, T_base_board: np.ndarray) -> PathStart | None:
@@ -222,7 +222,7 @@ class Session:
         if self.paths is None:
             return None
         checker = self.paths.with_obstacles(board_capsules(T_base_board, self.rig.board.size_m))
-        self.limiter.paths = checker
+        self.limiter.paths = checker.gate()
         st = self._state()
         return PathStart(st.T_base_tcp, st.joints, checker)
 

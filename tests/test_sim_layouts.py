@@ -65,3 +65,47 @@ def test_an_impossible_layout_names_the_constraint_that_fails(layout, words):
     with pytest.raises(DriverError) as err:
         build_rig_drivers(_rig(layout))
     assert words in str(err.value) and "found no board pose" in str(err.value)
+
+
+# issue 19: a fixed 1080p camera (f 1000 px) about 1.1 m from the base, across the work area
+# looking back at it, and a 10 x 7 board of 25 mm squares: the operator used to place the board
+# where it fits the image but the detector finds too few corners (17-21 of 54), and the session
+# ended after 3 placements
+ACROSS_1080P = ([-1.1, 0.3, 0.8], [-0.3, 0.0, 0.1])
+
+
+def _across_1080p_rig():
+    raw = example_rig(1920, 1080)
+    raw["board"] = {"type": "charuco", "squares": [10, 7], "square_length_m": 0.025, "marker_length_m": 0.018,
+                    "dictionary": "DICT_5X5_100", "legacy_pattern": False}
+    raw["cameras"]["fixed"]["true_pose"] = _look_at(*ACROSS_1080P)
+    raw["cameras"]["fixed"]["intrinsics"]["K"] = [[1000.0, 0, 960.0], [0, 1000.0, 540.0], [0, 0, 1]]
+    return raw
+
+
+def test_the_operator_places_the_board_where_the_detector_finds_it():
+    from hybrid_handeye.calibrate.detect import BoardDetector
+    from hybrid_handeye.recordings.rig import parse_rig
+
+    raw = _across_1080p_rig()
+    d = build_rig_drivers(raw)
+    w, op = d.world, d.operator
+    detector = BoardDetector(parse_rig(raw).board)  # the calibration's own detector, fallbacks and all
+    for g in range(3):
+        op.place_board(g)
+        img = w.cameras["fixed"].renderer().render(w.T_camera_board("fixed"), w.board_illumination())
+        found = detector(img)
+        assert found is not None and found.count >= 0.6 * 54, (g, None if found is None else found.count)
+
+
+def test_a_session_completes_on_the_far_1080p_cell(tmp_path):
+    from hybrid_handeye.acquire.session import run_session
+    from hybrid_handeye.recordings.rig import parse_rig
+
+    raw = _across_1080p_rig()
+    raw["robot"] = {"driver": "sim", "sim": {"time_scale": 500}}
+    raw["capture"] = {"settle_s": 0.0}
+    raw["plan"] = {"groups": 2, "moves_per_group": 4}
+    s = run_session(parse_rig(raw), tmp_path / "far1080.mcap", progress=lambda line: None)
+    assert s.groups_completed == 2 and s.accepted["fixed"] >= 8 and s.accepted["wrist"] >= 8
+    assert s.events.get("skip", 0) == 0  # no move refused by the robot or the gate

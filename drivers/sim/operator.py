@@ -6,6 +6,11 @@
   least ``min_fixed_fill`` of the image,
 - every wrist camera can see it straight on from a reachable TCP pose (after the first group:
   near the start joints, which the factory sets facing the first board),
+- every fixed camera's detector finds it there: first the detector's own limits on the projected
+  board (a marker's bit cell at least :data:`MIN_CELL_PX` pixels and 2.5 blur sigmas wide, a
+  chessboard square at least :data:`MIN_SQUARE_PX`; the viewing angle above), then, for a
+  placement that passes everything else, the camera's render of it detected with OpenCV's own
+  ChArUco (or chessboard) detector, at least :data:`DETECTED_SHARE` of the corners found;
 - its orientation differs from the previous groups' as much as the candidates allow.
 
 The same group index returns the same pose (placing is idempotent per group). Candidates are
@@ -35,6 +40,9 @@ from hybrid_handeye.settings import parse_section, setting
 
 MAX_FIXED_ANGLE_DEG = 50.0  # the board seen at most this far from straight on by a fixed camera
 FEASIBLE_ENOUGH = 5  # candidates that meet every constraint, to pick the most varied from
+MIN_CELL_PX = 2.5  # a ChArUco marker's bit cell, in pixels: OpenCV decodes the bits from about this
+MIN_SQUARE_PX = 10.0  # a chessboard square, in pixels
+DETECTED_SHARE = 0.6  # of the board's corners the detector must find in a fixed camera's render
 
 
 def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
@@ -75,6 +83,7 @@ class SimOperator:
         self.settings = settings
         self.rng = np.random.default_rng(settings.seed)
         self.placements: dict[int, np.ndarray] = {}
+        self._board_detector = None  # OpenCV's, built on first use
 
     # ------------------------------------------------------------------ board
     def place_board(self, group_index: int) -> np.ndarray:
@@ -124,11 +133,52 @@ class SimOperator:
                 return f"not in view of camera '{n}' (not whole inside its image)"
             if w.view_angle_deg(n, T_base_board=T_base_board) > MAX_FIXED_ANGLE_DEG:
                 return f"turned more than {MAX_FIXED_ANGLE_DEG:g} deg away from camera '{n}'"
+            small = self._too_small(n, T)
+            if small:
+                return small
             fill = max(np.ptp(uv[:, 0]) / i.width, np.ptp(uv[:, 1]) / i.height)
             if fill < self.settings.min_fixed_fill:
                 return (f"too small in camera '{n}' (under {self.settings.min_fixed_fill:.0%} of its image: "
                         "robot.sim.operator.min_fixed_fill)")
         return None
+
+    def _too_small(self, name: str, T_cam_board: np.ndarray) -> str | None:
+        """Why camera ``name``'s detector cannot resolve the board at ``T_cam_board`` (its limits:
+        the smallest marker bit cell or chessboard square in pixels), or None."""
+        w = self.world
+        spec = w.board
+        nx, ny = spec.inner_corners
+        uv, _ = w.project(name, spec.corner_points(), T_cam_board)
+        grid = uv.reshape(ny, nx, 2)
+        steps = [np.linalg.norm(np.diff(grid, axis=a), axis=-1).min() for a in (0, 1) if grid.shape[a] > 1]
+        square_px = float(min(steps)) if steps else 0.0
+        blur = w.cameras[name].sim.blur_sigma_px
+        if spec.type == "charuco":
+            cell = square_px * spec.marker_length_m / spec.square_length_m / (_marker_bits(spec.dictionary) + 2)
+            need = max(MIN_CELL_PX, 2.5 * blur)
+            if cell < need:
+                return f"too small in camera '{name}' for its detector (marker bit cells under {need:.1f} px)"
+        elif square_px < (need := max(MIN_SQUARE_PX, 5 * blur)):
+            return f"too small in camera '{name}' for its detector (squares under {need:.0f} px)"
+        return None
+
+    def _detect_problem(self, T_base_board: np.ndarray) -> str | None:
+        """None when every fixed camera's render of the board at ``T_base_board``, detected with
+        OpenCV's own detector, gives at least :data:`DETECTED_SHARE` of the corners; else which not."""
+        w = self.world
+        total = len(w.board.corner_points())
+        for n in w.camera_names("fixed"):
+            img = w.cameras[n].renderer().render(w.T_camera_board(n, T_base_board=T_base_board),
+                                                 w.board_illumination(T_base_board))
+            found = int(self._detector()(img))
+            if found < DETECTED_SHARE * total:
+                return f"not found by the detector in camera '{n}' ({found} of {total} corners)"
+        return None
+
+    def _detector(self):
+        if self._board_detector is None:
+            self._board_detector = _make_detector(self.world.board)
+        return self._board_detector
 
     def _fill(self, T_base_board: np.ndarray) -> float:
         """The smallest share of a fixed camera's image the board spans (1 without fixed cameras)."""
@@ -216,7 +266,7 @@ class SimOperator:
                 if len(seen) >= 60:
                     break
         for _, T in sorted(seen, key=lambda p: -p[0])[:20]:
-            if self._wrist_problem(T, first=False) is None:
+            if self._wrist_problem(T, first=False) is None and self._detect_problem(T) is None:
                 return T
         # ... then anywhere the fixed cameras see the board and the arm reaches it
         first = not previous
@@ -224,7 +274,7 @@ class SimOperator:
         problems: Counter[str] = Counter()
         for _ in range(self.settings.candidates):
             T = self._candidate(g)
-            why = self._fixed_problem(T) or self._wrist_problem(T, first)
+            why = self._fixed_problem(T) or self._wrist_problem(T, first) or self._detect_problem(T)
             if why is not None:
                 problems[why] += 1
                 continue
@@ -243,3 +293,34 @@ class SimOperator:
     def hand_guide(self, T_base_tcp: np.ndarray) -> np.ndarray:
         """Drag the arm by hand to a TCP pose (the robot must be in freedrive); returns the joints."""
         return self.world.robot.drag_to(T_base_tcp)
+
+
+def _marker_bits(dictionary: str) -> int:
+    """The side of a dictionary's markers in bits (``DICT_5X5_100`` -> 5, AprilTag 36h11 -> 6)."""
+    import re
+
+    m = re.search(r"(\d+)X\d+", dictionary)
+    if m:
+        return int(m.group(1))
+    m = re.search(r"(16|25|36)h", dictionary)
+    return {"16": 4, "25": 5, "36": 6}[m.group(1)] if m else 5
+
+
+def _make_detector(spec):
+    """OpenCV's detector for the board ``spec``: an image -> the number of corners it finds."""
+    import cv2
+
+    if spec.type == "charuco":
+        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, spec.dictionary))
+        board = cv2.aruco.CharucoBoard(tuple(int(v) for v in spec.squares), float(spec.square_length_m),
+                                       float(spec.marker_length_m), d)
+        board.setLegacyPattern(bool(spec.legacy_pattern))
+        detector = cv2.aruco.CharucoDetector(board)
+        return lambda img: 0 if (ids := detector.detectBoard(img)[1]) is None else len(ids)
+    size = tuple(int(v) for v in spec.inner_corners)
+
+    def chessboard(img) -> int:
+        ok, _ = cv2.findChessboardCorners(img, size, cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE)
+        return size[0] * size[1] if ok else 0
+
+    return chessboard
