@@ -175,3 +175,30 @@ def test_the_planner_never_proposes_a_move_the_checker_refuses(seed, dq, distanc
         T_here, q_here = T, v.q_end
     assert chk.check(q_here, T_home, T_here).ok == plan.returns_home  # and back home, when it says so
     assert len(plan.targets) + sum("dropped" in r for r in plan.rejected) >= 10 or plan.notes
+
+
+@pytest.mark.parametrize("rig", ["sim_rig.yaml", "emulated_ur_rig.yaml"])
+def test_the_example_rigs_plans_pass_whole(rig):
+    from pathlib import Path
+
+    from hybrid_handeye.acquire.session import Session
+    from hybrid_handeye.recordings.rig import load_rig, parse_rig
+
+    raw = dict(load_rig(Path(__file__).resolve().parents[1] / "examples" / rig).raw)
+    if raw["robot"]["driver"] == "ur":  # the emulated controller's arm is robot.sim: the same arm, simulated here
+        raw["robot"] = {"driver": "sim", "sim": raw["robot"]["sim"]}
+    lines: list[str] = []
+    session = Session(parse_rig(raw), None, dry_run=True, progress=lines.append)
+    summary = session.run()
+    assert len(summary.planned) == 10, lines
+    assert any(line.startswith("path check:") for line in lines)
+    with session.robot:  # the dry run closed it; it did not move
+        st = session.robot.state()
+    T_here, q_here = st.T_base_tcp, st.joints
+    for T in summary.planned:  # the strict check (no board) and the limiter's gate (with the board)
+        for chk in (session.paths, session.limiter.paths):
+            v = chk.check(q_here, T, T_here)
+            assert v.ok, v.reason
+        q_here, T_here = session.paths.check(q_here, T, T_here).q_end, T
+        assert v.min_wrist_sin >= 0.1 and v.min_elbow_sin >= 0.1 and v.min_shoulder_m >= 0.05
+        assert v.peak_joint_speed_rad_s <= 0.5 * np.pi
