@@ -30,7 +30,9 @@ joint unwrapped from where it is now) and refuses the move when, anywhere on the
   the envelope is convex, so a straight move between two poses inside it stays inside).
 
 The model is the arm's nominal UR table (or the UR-structure part of a calibrated one): its
-poses are within a few millimetres of the controller's, far inside the margins. The checker
+poses are within millimetres of the controller's (a factory calibration's deltas), far inside the
+margins; the path is followed from the model's pose at the current joints, the reported path moved
+onto it. The checker
 answers a typed :class:`PathVerdict` (the reason in words, the joints at the end, the closest
 approach to each limit). Ground floor and acquire only: no driver is asked.
 """
@@ -158,7 +160,9 @@ class PathChecker:
             if why:
                 return PathVerdict(f"outside the envelope: {why}")
         s, poses = sample_path(T_from, T_to)
-        q, why = self.follow(q_from, poses)
+        # the controller's table and the model's differ by millimetres: the path is followed in the
+        # model's frame, from the model's pose at the current joints (the same move relative to it)
+        q, why = self.follow(q_from, self.tcp(q_from) @ tf.inv_T(T_from) @ poses)
         if q is None:
             return PathVerdict(why, samples=len(s))
         return self._judge(q, s, T_from, T_to, why)
@@ -288,10 +292,15 @@ _APART = (("the wrist 2 link", "the upper arm"), ("the wrist 3 link", "the upper
 _CAMERA_APART = ("the shoulder column", "the upper arm", "the forearm")
 
 
-def arm_model_of(robot) -> ArmModel | None:
-    """The model of a connected robot: a simulated arm's own table (its ``kin``), or the nominal
-    table of the model a UR controller names (``info().model`` and version, :func:`ur_arms.candidates`),
-    with its TCP offset; None when the arm has no table here."""
+MODEL_MATCH_M = 0.025  # a table whose pose at the arm's joints misses the reported one by more is not the arm's
+
+
+def arm_model_of(robot, state=None) -> ArmModel | None:
+    """The model of a connected robot: a simulated arm's own table (its ``kin``), or of the tables
+    the model a UR controller names may be (``info().model`` and version, :func:`ur_arms.candidates`:
+    a ``UR5`` on a 5.x controller may be a UR5e or a UR5) the one that reproduces the reported
+    pose at the reported joints (``state``, default read now) best, within :data:`MODEL_MATCH_M`;
+    None when no table here fits."""
     own = getattr(robot, "kin", None)
     if isinstance(own, kin.ArmKinematics):
         return ArmModel.of(own.params, own.tcp_offset, own.joint_limits)
@@ -299,7 +308,12 @@ def arm_model_of(robot) -> ArmModel | None:
     names, _ = ur_arms.candidates(info.model, info.controller_version)
     if not names:
         return None
-    return ArmModel.of(ur_arms.ARMS[names[0]], info.tcp_offset)
+    state = robot.state() if state is None else state
+    models = [ArmModel.of(ur_arms.ARMS[n], info.tcp_offset) for n in names]
+    miss = [float(np.linalg.norm((kin.fk(state.joints, m.params) @ m.T_flange_tcp)[:3, 3] - state.T_base_tcp[:3, 3]))
+            for m in models]
+    best = int(np.argmin(miss))
+    return models[best] if miss[best] <= MODEL_MATCH_M else None
 
 
 def _arm_capsules(F: np.ndarray, arm: ArmModel) -> dict[str, tuple[np.ndarray, np.ndarray, float]]:

@@ -206,10 +206,11 @@ class Session:
     def _path_checker(self, robot) -> PathChecker | None:
         """The path checker of the connected arm (the wrist cameras as capsules on the tool), which
         the limiter applies to every move; None, with a warning, when the arm has no model here."""
-        model = arm_model_of(robot)
+        model = arm_model_of(robot, self._state())
         if model is None:
-            self.progress(f"  warning: the robot model {robot.info().model!r} has no DH table here: moves are "
-                          "checked at their ends only, not along their paths (joint limits, singularities)")
+            self.progress(f"  warning: no DH table here reproduces the pose of the robot (model "
+                          f"{robot.info().model!r}) at its joints: moves are checked at their ends only, not along "
+                          "their paths (joint limits, singularities)")
             return None
         tool = [camera_capsule(self.X_guess[w]) for w in self.wrist]
         checker = PathChecker(model, self.limiter.capped(None, None)[0], tool=tool, envelope=self.limiter.violation)
