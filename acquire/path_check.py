@@ -140,6 +140,14 @@ class PathChecker:
     def with_obstacles(self, obstacles: list[Capsule]) -> PathChecker:
         return PathChecker(self.arm, self.speed_m_s, self.margins, list(self.tool), list(obstacles), self.envelope)
 
+    def describe(self) -> str:
+        """The speed and margins in words (the dry run's last line)."""
+        m = self.margins
+        return (f"at {self.speed_m_s:g} m/s: joint limits, |sin q5| >= {m.wrist_sin:g}, |sin q3| >= {m.elbow_sin:g}, "
+                f"wrist centre >= {m.shoulder_m:g} m from the shoulder singularity, joint speed <= "
+                f"{m.joint_speed_fraction * self.arm.max_joint_speed_rad_s:.2f} rad/s, "
+                f"{1e3 * m.clearance_m:.0f} mm clearance")
+
     def gate(self) -> PathChecker:
         """The checker with :meth:`Margins.relaxed` margins, for the limiter."""
         return PathChecker(self.arm, self.speed_m_s, self.margins.relaxed(), self.tool, self.obstacles, self.envelope)

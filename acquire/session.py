@@ -208,12 +208,11 @@ class Session:
         the limiter applies to every move; None, with a warning, when the arm has no model here."""
         model = arm_model_of(robot, self._state())
         if model is None:
-            self.progress(f"  warning: no DH table here reproduces the pose of the robot (model "
-                          f"{robot.info().model!r}) at its joints: moves are checked at their ends only, not along "
-                          "their paths (joint limits, singularities)")
+            self.progress(f"  warning: no DH table here reproduces the robot's pose at its joints (model "
+                          f"{robot.info().model!r}): moves are checked at their ends only, not along their paths")
             return None
-        tool = [camera_capsule(self.X_guess[w]) for w in self.wrist]
-        checker = PathChecker(model, self.limiter.capped(None, None)[0], tool=tool, envelope=self.limiter.violation)
+        checker = PathChecker(model, self.limiter.capped(None, None)[0], envelope=self.limiter.violation,
+                              tool=[camera_capsule(self.X_guess[w]) for w in self.wrist])
         self.limiter.paths = checker.gate()
         return checker
 
@@ -523,13 +522,8 @@ class Session:
         for line in plan_lines(plan):
             self.progress(line)
         if self.paths is not None:
-            m = self.paths.margins
             self.progress(f"path check: {len(plan.rejected)} planned move(s) refused and replaced or dropped (above); "
-                          f"every move listed passes along its whole path at {self.paths.speed_m_s:g} m/s "
-                          f"(joint limits, |sin q5| >= {m.wrist_sin:g}, |sin q3| >= {m.elbow_sin:g}, wrist centre "
-                          f">= {m.shoulder_m:g} m from the shoulder singularity, joint speed <= "
-                          f"{m.joint_speed_fraction * self.paths.arm.max_joint_speed_rad_s:.2f} rad/s, "
-                          f"{1e3 * m.clearance_m:.0f} mm clearance)")
+                          f"every move listed passes along its whole path ({self.paths.describe()})")
         return self.summary
 
 

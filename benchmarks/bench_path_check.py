@@ -29,7 +29,7 @@ from hybrid_handeye.recordings.rig import load_rig, parse_rig
 def run(raw: dict, checked: bool, out: Path) -> dict:
     stats = {"sent": 0, "refused_by_checker": 0, "peak_qd": 0.0, "wrist": 1.0, "elbow": 1.0, "shoulder": np.inf,
              "reasons": []}
-    session = session_mod.Session(parse_rig(raw), out, progress=lambda line: None)
+    session = session_mod.Session(parse_rig(raw), out, progress=lambda line: None, move=True)
     original_checker = session_mod.Session._path_checker
     observer = {}
 
