@@ -55,6 +55,7 @@ JOINT_LIMIT_MARGIN_RAD = math.radians(5.0)
 START_MATCH_RAD = 0.05  # the model's branch must hold the current joints this closely
 UR_JOINT_SPEED_RAD_S = math.pi  # a UR5's (and every CB3's) joint speed limit, 180 deg/s
 MIN_ROTATION_RATE_RAD_S = 1.0  # the slowest tool rotation rate assumed for the speed bound
+UR5_RADII_M = (0.06, 0.05, 0.04, 0.035, 0.035, 0.035)  # the link capsules of a UR5
 GATE_SLACK = 0.1  # the limiter's gate is this much looser than the planner (Margins.relaxed)
 
 
@@ -94,14 +95,14 @@ class ArmModel:
     T_flange_tcp: np.ndarray
     joint_limits: np.ndarray  # (6, 2)
     max_joint_speed_rad_s: float = UR_JOINT_SPEED_RAD_S
-    radii: tuple[float, ...] = ()  # shoulder column, upper arm, forearm, wrist 1, wrist 2, wrist 3
+    radii: tuple[float, ...] = UR5_RADII_M  # shoulder column, upper arm, forearm, wrist 1, wrist 2, wrist 3
 
     @classmethod
     def of(cls, params: kin.DHParameters, tcp_offset=None, joint_limits=None) -> ArmModel:
         ur = params if params.ur_structure else kin.ur_structure_part(params)
         lim = kin.UR5_JOINT_LIMITS if joint_limits is None else np.asarray(joint_limits, float)
         scale = (abs(ur.a[1]) + abs(ur.a[2])) / (abs(kin.UR5.a[1]) + abs(kin.UR5.a[2]))
-        radii = tuple(scale * r for r in (0.06, 0.05, 0.04, 0.035, 0.035, 0.035))
+        radii = tuple(scale * r for r in UR5_RADII_M)
         T = tf.T_from_pose6(np.zeros(6) if tcp_offset is None else np.asarray(tcp_offset, float))
         return cls(ur, T, lim, UR_JOINT_SPEED_RAD_S, radii)
 
