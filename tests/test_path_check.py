@@ -202,3 +202,33 @@ def test_the_example_rigs_plans_pass_whole(rig):
         q_here, T_here = session.paths.check(q_here, T, T_here).q_end, T
         assert v.min_wrist_sin >= 0.1 and v.min_elbow_sin >= 0.1 and v.min_shoulder_m >= 0.05
         assert v.peak_joint_speed_rad_s <= 0.5 * np.pi
+
+
+def test_the_limiter_refuses_what_the_path_check_refuses_and_sends_nothing():
+    from hybrid_handeye.acquire.limiter import MotionLimiter, MotionLimits
+    from hybrid_handeye.drivers.base import RobotState
+    from hybrid_handeye.drivers.errors import LimitViolation
+
+    class Arm:  # a fake robot at the library boundary: joints and the pose they give, every command recorded
+        def __init__(self, q):
+            self.q, self.sent = np.asarray(q, float), []
+
+        def state(self):
+            return RobotState(T_base_tcp=kin.fk(self.q), joints=self.q, controller_time_s=0.0, host_time_ns=0)
+
+        def move_to(self, T, speed, acceleration):
+            self.sent.append(T)
+
+    qa, qb = Q0.copy(), Q0.copy()
+    qa[4], qb[4] = 0.15, -0.15  # through the wrist singularity
+    arm = Arm(qa)
+    limits = MotionLimits.from_section({"max_distance_from_start_m": 0.5, "max_rotation_from_start_deg": 60},
+                                       simulated=True)
+    limiter = MotionLimiter(arm, limits, kin.fk(qa), True, paths=_checker().gate())
+    with pytest.raises(LimitViolation, match="path check: passes near the wrist singularity"):
+        limiter.move_to(kin.fk(qb))
+    assert arm.sent == []
+    fine = Q0 + [0.05, 0.05, -0.05, 0.05, 0.0, 0.05]
+    fine[4] = 0.4
+    limiter.move_to(kin.fk(fine))
+    assert len(arm.sent) == 1
