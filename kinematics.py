@@ -338,11 +338,10 @@ def _solutions_reaching(q: np.ndarray, T06: np.ndarray, params: DHParameters) ->
     Tc = fk(q, params)
     ok = ((np.max(np.abs(Tc[:, :3, 3] - T06[:3, 3]), axis=1) < _IK_CHECK_TOL)
           & (np.max(np.abs(Tc[:, :3, :3] - T06[:3, :3]), axis=(1, 2)) < _IK_CHECK_TOL))
-    sols: list[np.ndarray] = []
-    for qi in q[ok]:
-        if not any(np.max(np.abs(_wrap(qi - s))) < 1e-9 for s in sols):
-            sols.append(qi)
-    return np.array(sols).reshape(-1, 6)
+    q = q[ok]
+    same = np.max(np.abs(_wrap(q[:, None] - q[None])), axis=2) < 1e-9  # (n, n)
+    first = ~np.any(np.tril(same, k=-1), axis=1)  # not equal to an earlier one
+    return q[first].reshape(-1, 6)
 
 
 class ArmKinematics:
@@ -400,26 +399,23 @@ class ArmKinematics:
         """The solution inside the joint limits nearest (max-norm) to ``near`` (default: zeros),
         considering every +-2 pi equivalent of each joint; ``None`` when unreachable."""
         near = np.zeros(6) if near is None else np.asarray(near, dtype=float).ravel()
-        best, best_cost = None, np.inf
-        for sol in self.ik_all(T_base_tcp, q6_hint=float(near[5])):
-            q = self._nearest_equivalent(sol, near)
-            if q is None:
-                continue
-            cost = float(np.max(np.abs(q - near))) + 1e-3 * float(np.sum(np.abs(q - near)))
-            if cost < best_cost:
-                best, best_cost = q, cost
-        return best
+        q = self._nearest_equivalents(self.ik_all(T_base_tcp, q6_hint=float(near[5])), near)
+        if not len(q):
+            return None
+        d = np.abs(q - near)
+        cost = np.max(d, axis=1) + 1e-3 * np.sum(d, axis=1)
+        return q[int(np.argmin(cost))].copy()
 
     def reachable(self, T_base_tcp) -> bool:
         return self.ik(T_base_tcp) is not None
 
-    def _nearest_equivalent(self, sol: np.ndarray, near: np.ndarray) -> np.ndarray | None:
-        q = np.empty(6)
-        for j in range(6):
-            lo, hi = self.joint_limits[j]
-            cands = sol[j] + 2 * np.pi * np.arange(-2, 3)
-            cands = cands[(cands >= lo - 1e-9) & (cands <= hi + 1e-9)]
-            if cands.size == 0:
-                return None
-            q[j] = cands[np.argmin(np.abs(cands - near[j]))]
-        return q
+    def _nearest_equivalents(self, sols: np.ndarray, near: np.ndarray) -> np.ndarray:
+        """Each solution of ``sols`` (n, 6) with every joint at its +-2 pi equivalent inside the
+        limits nearest ``near``; solutions with a joint that has none are dropped: (m, 6)."""
+        cands = sols[:, :, None] + 2 * np.pi * np.arange(-2, 3)  # (n, 6, 5)
+        lo, hi = self.joint_limits[:, 0, None], self.joint_limits[:, 1, None]
+        inside = (cands >= lo - 1e-9) & (cands <= hi + 1e-9)
+        gap = np.where(inside, np.abs(cands - near[:, None]), np.inf)
+        pick = np.argmin(gap, axis=2)
+        ok = np.all(inside.any(axis=2), axis=1)
+        return np.take_along_axis(cands, pick[..., None], axis=2)[..., 0][ok]

@@ -121,6 +121,27 @@ def peer_ik_refined(T06, params):
     return peer_ik_numeric(np.repeat(T06[None], len(seeds), 0), seeds, params, 20)
 
 
+def peer_ik(T06, params, near, limits=kin.UR5_JOINT_LIMITS):
+    """ArmKinematics.ik before: every solution's nearest +-2 pi equivalent joint by joint."""
+    best, best_cost = None, np.inf
+    for sol in peer_ik_refined(T06, params):
+        q = np.empty(6)
+        for j in range(6):
+            lo, hi = limits[j]
+            c = sol[j] + 2 * np.pi * np.arange(-2, 3)
+            c = c[(c >= lo - 1e-9) & (c <= hi + 1e-9)]
+            if c.size == 0:
+                q = None
+                break
+            q[j] = c[np.argmin(np.abs(c - near[j]))]
+        if q is None:
+            continue
+        cost = float(np.max(np.abs(q - near))) + 1e-3 * float(np.sum(np.abs(q - near)))
+        if cost < best_cost:
+            best, best_cost = q, cost
+    return best
+
+
 # ----------------------------------------------------------- measurement
 def median_time(fn, repeats: int) -> float:
     times = []
@@ -155,6 +176,9 @@ def main() -> None:
         ("inverse through a calibrated table", lambda: peer_ik_refined(T_cal, calibrated),
          lambda: arm.ik_all(T_cal),
          lambda: np.abs(np.sort(peer_ik_refined(T_cal, calibrated), 0) - np.sort(arm.ik_all(T_cal), 0)).max()),
+        ("ArmKinematics.ik, calibrated table", lambda: peer_ik(T_cal, calibrated, q1 + 0.1),
+         lambda: arm.ik(T_cal, near=q1 + 0.1),
+         lambda: np.abs(peer_ik(T_cal, calibrated, q1 + 0.1) - arm.ik(T_cal, near=q1 + 0.1)).max()),
     ]
     print(f"{'case':40s} {'peer ms':>9s} {'now ms':>9s} {'peer/now':>9s} {'max diff':>10s}")
     for name, peer, now, diff in cases:

@@ -40,7 +40,7 @@ from hybrid_handeye.settings import parse_section, setting
 
 MAX_FIXED_ANGLE_DEG = 50.0  # the board seen at most this far from straight on by a fixed camera
 FEASIBLE_ENOUGH = 5  # candidates that meet every constraint, to pick the most varied from
-MIN_CELL_PX = 2.5  # a ChArUco marker's bit cell, in pixels: OpenCV decodes the bits from about this
+MIN_CELL_PX = 2.0  # a ChArUco marker's smallest bit cell, in pixels (measured: under it OpenCV finds next to none)
 MIN_SQUARE_PX = 10.0  # a chessboard square, in pixels
 DETECTED_SHARE = 0.6  # of the board's corners the detector must find in a fixed camera's render
 
