@@ -14,10 +14,9 @@ import json
 from collections.abc import Iterator
 from pathlib import Path
 
-import numpy as np
-from hybrid_handeye.recordings import foxglove, schemas
+from hybrid_handeye.recordings import messages, schemas
 from hybrid_handeye.recordings.errors import RecordingError
-from hybrid_handeye.recordings.model import CameraView, Detection, Event, Sample, SessionMeta, StaticTransform
+from hybrid_handeye.recordings.model import CameraView, Event, Sample, SessionMeta, StaticTransform
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 RECOVER_ADVICE = " `handeye recover IN OUT` writes a finished copy."  # ends the "stopped early" warnings
@@ -238,7 +237,7 @@ class Recording:
                 with open(self.path, "rb") as f:
                     for _, _, msg in make_reader(f).iter_messages(topics=[topic], starting_at=t,
                                                                   ending_before=t + 1, log_time_order=False):
-                        return foxglove.image_bytes(json.loads(msg.data))
+                        return messages.decode_image(json.loads(msg.data))
                 return None
             except Exception:  # a chunk the index points to is unreadable: the tolerant pass below
                 pass
@@ -394,55 +393,21 @@ class Recording:
         kind = ch.metadata.get("kind")
         if kind == "image":
             if load_images:
-                images[ch.metadata["camera"]] = foxglove.image_bytes(json.loads(rec.data))
+                images[ch.metadata["camera"]] = messages.decode_image(json.loads(rec.data))
             else:
                 images[ch.metadata["camera"]] = None
             return None
         if kind == "view":
             d = json.loads(rec.data)
-            cam = d["camera"]
-            image = images.pop(cam, None) if d["has_image"] else None
-            det = d["detection"]
-            view = CameraView(
-                camera=cam,
-                host_time_ns=int(d["host_time_ns"]),
-                image=image,
-                image_format=d["image_format"],
-                detection=None if det is None else Detection(
-                    corner_ids=np.asarray(det["corner_ids"], dtype=np.int64).reshape(-1),
-                    corners_px=np.asarray(det["corners_px"], dtype=float).reshape(-1, 2),
-                    marker_ids=np.asarray(det["marker_ids"], dtype=np.int64).reshape(-1),
-                ),
-                T_cam_board=None if d["T_cam_board"] is None else schemas.pose_from_dict(d["T_cam_board"]),
-                reprojection_rms_px=d["reprojection_rms_px"],
-                accepted=bool(d["accepted"]),
-                reject_reason=d["reject_reason"],
-            )
-            pending.setdefault(int(d["sample"]), {})[cam] = view
+            image = images.pop(d["camera"], None) if d["has_image"] else None
+            index, view = messages.decode_view(d, image)
+            pending.setdefault(index, {})[view.camera] = view
             return None
         if topic == schemas.TOPIC_SAMPLE:
             d = json.loads(rec.data)
-            index = int(d["index"])
-            views = pending.pop(index, {})
-            missing = [c for c in d["cameras"] if c not in views]
-            if missing:
-                raise ValueError(f"sample {index} lists views of {', '.join(missing)} that are not in the file")
-            return Sample(
-                group=int(d["group"]),
-                index=index,
-                T_base_tcp=schemas.pose_from_dict(d["T_base_tcp"]),
-                joints=np.asarray(d["joints_rad"], dtype=float),
-                controller_time_s=float(d["controller_time_s"]),
-                host_time_ns=int(d["host_time_ns"]),
-                views={c: views[c] for c in d["cameras"]},
-            )
+            return messages.decode_sample(d, pending.pop(int(d["index"]), {}))
         if topic == schemas.TOPIC_EVENT:
-            d = json.loads(rec.data)
-            return Event(kind=d["kind"], host_time_ns=int(d["host_time_ns"]), group=d["group"],
-                         message=d["message"], data=d["data"])
+            return messages.decode_event(json.loads(rec.data))
         if topic == schemas.TOPIC_TF_STATIC:
-            d = json.loads(rec.data)
-            return StaticTransform(parent=d["parent_frame_id"], child=d["child_frame_id"],
-                                   T_parent_child=foxglove.transform_matrix(d),
-                                   host_time_ns=foxglove.timestamp_ns(d["timestamp"]))
+            return messages.decode_static_transform(json.loads(rec.data))
         return None  # /tf (the sample holds the pose), corners and calibration are for viewers

@@ -16,11 +16,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from hybrid_handeye.recordings import foxglove, schemas
+from hybrid_handeye.recordings import messages, schemas
 from hybrid_handeye.recordings.errors import RecordingError
 from hybrid_handeye.recordings.model import CameraView, Event, Sample, SessionMeta, StaticTransform
 
-IMAGE_FORMATS = ("png", "jpeg")
+IMAGE_FORMATS = messages.IMAGE_FORMATS
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 JPEG_MAGIC = b"\xff\xd8\xff"
 CHUNK_SIZE = 8 * 1024 * 1024  # a sample normally fits in one chunk; flush() closes it anyway
@@ -168,7 +168,7 @@ class RecordingWriter:
         for cam, info in self.meta.cameras.items():
             intr = (info or {}).get("intrinsics")
             if intr:
-                self._add(self._ch_cam[cam]["calibration"], t0, foxglove.camera_calibration(cam, t0, intr))
+                self._add(self._ch_cam[cam]["calibration"], t0, messages.encode_camera_calibration(cam, t0, intr))
         self._mcap.flush()
         self._fsync()
         _fsync_dir(file_path)
@@ -218,14 +218,7 @@ class RecordingWriter:
                 self.end_group(self.current_group, host_time_ns=event.host_time_ns, message="next group began")
             self.current_group = int(event.group)
             self.last_group = self.current_group
-        msg = {
-            "kind": event.kind,
-            "host_time_ns": int(event.host_time_ns),
-            "group": None if event.group is None else int(event.group),
-            "message": str(event.message),
-            "data": dict(event.data or {}),
-        }
-        self._add(self._ch_event, int(event.host_time_ns), msg)
+        self._add(self._ch_event, int(event.host_time_ns), messages.encode_event(event))
         self._mcap.flush()
         if event.kind == "group_end":
             if self.current_group == event.group:
@@ -243,32 +236,22 @@ class RecordingWriter:
             raise ValueError(f"sample indices must increase: got {index} after {self.last_sample_index}")
         if self.current_group is None or self.current_group != group:
             self.begin_group(group, host_time_ns=int(sample.host_time_ns))
-        pose = schemas.pose_to_dict(sample.T_base_tcp)
-        joints = [float(v) for v in np.asarray(sample.joints, dtype=float).ravel()]
-        if not all(np.isfinite(joints)) or not np.isfinite(sample.controller_time_s):
-            raise ValueError(f"sample {index}: joints and controller time must be finite")
+        record = messages.encode_sample(sample, list(sample.views))
         # encode everything before adding any message, so a bad view leaves nothing half-written
         prepared = [self._prepare_view(cam, view, sample) for cam, view in sample.views.items()]
-        for cam, t, image, image_format, view_msg, corners_msg in prepared:
-            ch = self._ch_cam[cam]
-            if image is not None:
-                self._add(ch["image"], t, foxglove.compressed_image(cam, t, image, image_format))
-            self._add(ch["view"], t, view_msg)
-            self._add(ch["corners"], t, corners_msg)
-            T_cam_board = sample.views[cam].T_cam_board
+        for v in prepared:
+            ch = self._ch_cam[v.camera]
+            if v.image is not None:
+                self._add(ch["image"], v.time_ns, messages.encode_image(v.camera, v.time_ns, v.image, v.image_format))
+            self._add(ch["view"], v.time_ns, v.view)
+            self._add(ch["corners"], v.time_ns, v.corners)
+            T_cam_board = sample.views[v.camera].T_cam_board
             if T_cam_board is not None:  # the board as this camera saw it
-                self._add(self._ch_tf, t, foxglove.frame_transform(cam, f"{cam}_board", T_cam_board, t))
+                self._add(self._ch_tf, v.time_ns,
+                          messages.encode_transform(v.camera, f"{v.camera}_board", T_cam_board, v.time_ns))
         ts = int(sample.host_time_ns)
-        self._add(self._ch_tf, ts, foxglove.frame_transform("base", "tcp", sample.T_base_tcp, ts))
-        self._add(self._ch_sample, ts, {
-            "group": group,
-            "index": index,
-            "T_base_tcp": pose,
-            "joints_rad": joints,
-            "controller_time_s": float(sample.controller_time_s),
-            "host_time_ns": ts,
-            "cameras": [p[0] for p in prepared],
-        })
+        self._add(self._ch_tf, ts, messages.encode_transform("base", "tcp", sample.T_base_tcp, ts))
+        self._add(self._ch_sample, ts, record)
         self._mcap.flush()
         self.samples_written += 1
         self.last_sample_index = index
@@ -288,7 +271,7 @@ class RecordingWriter:
             T = np.asarray(st.T_parent_child, dtype=float)
             schemas.pose_to_dict(T)  # validates shape and finiteness
             self._add(self._ch_tf_static, int(st.host_time_ns),
-                      foxglove.frame_transform(st.parent, st.child, T, int(st.host_time_ns)))
+                      messages.encode_transform(st.parent, st.child, T, int(st.host_time_ns)))
         self._mcap.flush()
 
     def close(self) -> None:
@@ -337,13 +320,12 @@ class RecordingWriter:
 
     # --- internals ---------------------------------------------------------------------------------
 
-    def _prepare_view(self, cam: str, view: CameraView, sample: Sample):
+    def _prepare_view(self, cam: str, view: CameraView, sample: Sample) -> messages.EncodedView:
         if cam not in self._ch_cam:
             raise ValueError(f"sample {sample.index}: camera {cam!r} is not one of the session's cameras "
                              f"({', '.join(self._ch_cam)})")
         if view.camera != cam:
             raise ValueError(f"sample {sample.index}: views[{cam!r}] holds a view of camera {view.camera!r}")
-        t = int(view.host_time_ns)
         image, image_format = view.image, view.image_format
         if isinstance(image, np.ndarray):
             image_format = self.image_format
@@ -353,42 +335,7 @@ class RecordingWriter:
             image_format = sniff_image_format(image)
             if image_format is None:
                 raise ValueError(f"sample {sample.index} camera {cam}: image bytes are neither PNG nor JPEG")
-        det = view.detection
-        det_msg = None
-        if det is not None:
-            ids = np.asarray(det.corner_ids, dtype=np.int64).ravel()
-            px = np.asarray(det.corners_px, dtype=float).reshape(-1, 2)
-            if len(ids) != len(px):
-                raise ValueError(f"sample {sample.index} camera {cam}: {len(ids)} corner ids but {len(px)} corners")
-            if not np.all(np.isfinite(px)):
-                raise ValueError(f"sample {sample.index} camera {cam}: corner coordinates must be finite")
-            det_msg = {"corner_ids": ids.tolist(), "corners_px": px.tolist(),
-                       "marker_ids": np.asarray(det.marker_ids, dtype=np.int64).ravel().tolist()}
-        rms = view.reprojection_rms_px
-        if rms is not None:
-            rms = float(rms)
-            if not np.isfinite(rms):
-                rms = None
-        view_msg = {
-            "camera": cam,
-            "group": int(sample.group),
-            "sample": int(sample.index),
-            "host_time_ns": t,
-            "image_format": image_format if image_format in IMAGE_FORMATS else self.image_format,
-            "has_image": image is not None,
-            "detection": det_msg,
-            "T_cam_board": None if view.T_cam_board is None else schemas.pose_to_dict(view.T_cam_board),
-            "reprojection_rms_px": rms,
-            "accepted": bool(view.accepted),
-            "reject_reason": view.reject_reason,
-        }
-        n = 0 if det is None else len(det_msg["corner_ids"])
-        label = f"sample {sample.index} group {sample.group}: {n} corners"
-        if rms is not None:
-            label += f", rms {rms:.2f} px"
-        label += ", accepted" if view.accepted else f", rejected ({view.reject_reason or 'no reason given'})"
-        corners = foxglove.corner_annotations(t, det_msg["corners_px"] if det_msg else [], view.accepted, label)
-        return cam, t, image, image_format, view_msg, corners
+        return messages.encode_view(view, sample, image, image_format, self.image_format)
 
     def _add(self, channel_id: int, log_time: int, msg: dict) -> None:
         self._mcap.add_message(channel_id, log_time=int(log_time), data=schemas.dumps(msg), publish_time=int(log_time))
