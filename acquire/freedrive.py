@@ -15,7 +15,7 @@ import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.acquire.capture import NotSteady, same_pose
 from hybrid_handeye.acquire.errors import SessionError
-from hybrid_handeye.acquire.progress import group_title, move_line
+from hybrid_handeye.acquire.live_estimate import group_title, move_line
 
 if TYPE_CHECKING:
     from hybrid_handeye.acquire.session import Session

@@ -5,7 +5,7 @@ metadata; then for each board pose the operator places the board (simulated: Sim
 a prompt, or watching the fixed camera), the wrist camera's view of the board is planned around
 (:mod:`acquire.planner`), and the arm visits the planned poses through the one motion gate
 (:mod:`acquire.limiter`), each followed by a capture (:mod:`acquire.capture`). After each group
-the calibration so far is shown (:mod:`acquire.progress`).
+the calibration so far is shown (:mod:`acquire.live_estimate`).
 
 Robustness: every sample is flushed to disk as it is taken (the writer's guarantee); Ctrl-C and
 errors close the file cleanly; ``resume=`` continues a recording, skipping its completed
@@ -35,9 +35,16 @@ from hybrid_handeye.acquire.faults import FaultGuard
 from hybrid_handeye.acquire.freedrive import freedrive_gave_up, freedrive_group
 from hybrid_handeye.acquire.limiter import MotionLimiter, check_motion_enabled, robot_reachable
 from hybrid_handeye.acquire.live.observer import SessionObserver
+from hybrid_handeye.acquire.live_estimate import (
+    camera_pairs,
+    estimate,
+    estimate_lines,
+    group_title,
+    move_line,
+    plan_lines,
+)
 from hybrid_handeye.acquire.operator import place_board
 from hybrid_handeye.acquire.planner import BoardView, Plan, aim_at_board, axis_spread, plan_group
-from hybrid_handeye.acquire.progress import camera_pairs, estimate, estimate_lines, group_title, move_line, plan_lines
 from hybrid_handeye.acquire.resume import Resumed, check_output, read_resume, resume_hint, stopped
 from hybrid_handeye.acquire.settings import acquire_settings, rig_where
 from hybrid_handeye.acquire.signals import as_interrupt

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from hybrid_handeye.acquire.progress import PairEstimate
+from hybrid_handeye.acquire.live_estimate import PairEstimate
 
 
 @dataclass

@@ -87,7 +87,7 @@ def test_every_commanded_target_is_inside_the_envelope(full):
 
 
 def test_solving_the_recorded_poses_recovers_the_simulated_truth(full):
-    from hybrid_handeye.acquire.progress import pose_data
+    from hybrid_handeye.acquire.live_estimate import pose_data
     from hybrid_handeye.calibrate.solvers import solve
 
     session, summary, _, out = full

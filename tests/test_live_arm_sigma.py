@@ -1,5 +1,5 @@
 """The live (in-session) estimate's 1-sigma carries the robot's kinematic accuracy
-(calibrate/solvers/arm_share.py through acquire/progress.py): on an arm with a real UR5's error it
+(calibrate/solvers/arm_share.py through acquire/live_estimate.py): on an arm with a real UR5's error it
 is of the size of the actual error, where the arm-exact 1-sigma is several times too small."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from hybrid_handeye import kinematics
 from hybrid_handeye import transforms as tf
-from hybrid_handeye.acquire.progress import estimate, estimate_lines
+from hybrid_handeye.acquire.live_estimate import estimate, estimate_lines
 from hybrid_handeye.calibrate.bundle.kinematic import KinematicAccuracy, arm_model
 from hybrid_handeye.calibrate.detect import estimate_pose
 from hybrid_handeye.calibrate.solvers import solve
@@ -71,7 +71,7 @@ def test_the_sensitivity_predicts_the_error_a_known_arm_error_leaves():
     """Without pixel noise the solution's error is the arm's: B delta_true to first order."""
     ds, truth = simulate(rng=7, robot_error_mm=ERROR_MM, n_groups=4, per_group=8, noise_px=0.0)
     samples = [s for s in _session_samples(ds) if len(s.views) == 2]
-    from hybrid_handeye.acquire.progress import pose_data
+    from hybrid_handeye.acquire.live_estimate import pose_data
 
     data = pose_data(samples, "wrist", "fixed")
     sol = solve(data)

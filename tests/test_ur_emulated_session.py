@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import yaml
 from hybrid_handeye import transforms as tf
-from hybrid_handeye.acquire.progress import estimate
+from hybrid_handeye.acquire.live_estimate import estimate
 from hybrid_handeye.acquire.session import Session
 from hybrid_handeye.drivers.errors import DriverError
 from hybrid_handeye.drivers.factory import build_rig_drivers, emulator_robot

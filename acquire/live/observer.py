@@ -36,7 +36,7 @@ class SessionObserver:
         """A session event (skip, retry, fault, note, ...), as written to the recording."""
 
     def estimated(self, estimates: list, groups_completed: int) -> None:
-        """The live calibration (:class:`acquire.progress.PairEstimate` per camera pair)."""
+        """The live calibration (:class:`acquire.live_estimate.PairEstimate` per camera pair)."""
 
     def progress(self, line: str) -> None:
         """A line the session printed for the operator."""

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 from hybrid_handeye import transforms as tf
-from hybrid_handeye.acquire.progress import PairEstimate
+from hybrid_handeye.acquire.live_estimate import PairEstimate
 
 MODELLED_ARM = "with the UR5's kinematic accuracy"
 EXACT_ARM = "the arm taken as exact (no joint angles in the recording)"
