@@ -20,9 +20,9 @@ nominal one with small deltas) and a perturbed "true" one.
 
 - :func:`fk` (batched over ``q (..., 6)``) and :func:`link_transforms`;
 - :func:`ik_numeric`: damped least squares from a seed, batched, for any parameter set;
-- :class:`ArmError`: how a real arm departs from its nominal model: the true parameter set is the
-  nominal one perturbed once per arm (:meth:`ArmError.perturb`), and every pose reading carries
-  fresh noise (:meth:`ArmError.read`);
+- :class:`ArmErrorModel`: how a real arm departs from its nominal model: the true parameter set is the
+  nominal one perturbed once per arm (:meth:`ArmErrorModel.perturb`), and every pose reading carries
+  fresh noise (:meth:`ArmErrorModel.read`);
 - :class:`ArmKinematics`: a TCP offset (``[x, y, z, rx, ry, rz]`` in the flange frame, like the
   controller's ``get_tcp_offset``: ``T_base_tcp = T_base_flange @ T_flange_tcp``) and joint
   limits on top of a parameter set, with the closed-form inverse for arms of the UR structure
@@ -86,7 +86,7 @@ def ur_structure_part(params: DHParameters) -> DHParameters:
 
 
 @dataclass(frozen=True)
-class ArmError:
+class ArmErrorModel:
     """A pose error model of a real arm, in metres and radians (standard deviations, zero-mean
     Gaussian): ``link_m`` of every DH length ``a_i`` and ``d_i``, ``twist_rad`` of every twist
     ``alpha_i``, ``joint_zero_rad`` of every joint zero offset ``theta0_i`` (drawn once per arm),
@@ -115,9 +115,9 @@ class ArmError:
     def noisy(self) -> bool:
         return bool(self.translation_m or self.rotation_rad)
 
-    def scaled(self, k: float) -> ArmError:
+    def scaled(self, k: float) -> ArmErrorModel:
         """Every standard deviation times ``k``."""
-        return ArmError(*(float(k) * v for v in (self.link_m, self.twist_rad, self.joint_zero_rad,
+        return ArmErrorModel(*(float(k) * v for v in (self.link_m, self.twist_rad, self.joint_zero_rad,
                                                   self.translation_m, self.rotation_rad)))
 
     def perturb(self, params: DHParameters, rng) -> DHParameters:
@@ -152,14 +152,14 @@ class ArmError:
 # A factory-calibrated UR5's typical residual error (drivers/sim/robot_settings.py gives the
 # sources and the resulting TCP error, ~0.75 mm RMS): the simulated robot's defaults, and the
 # shape the offline generator (calibrate/synthetic.py) scales to a chosen error level.
-UR5_TYPICAL_ERROR = ArmError(link_m=0.2e-3, twist_rad=math.radians(0.01), joint_zero_rad=math.radians(0.02),
+UR5_TYPICAL_ERROR = ArmErrorModel(link_m=0.2e-3, twist_rad=math.radians(0.01), joint_zero_rad=math.radians(0.02),
                              translation_m=0.02e-3, rotation_rad=math.radians(0.001))
 
 # How far a UR controller's factory-calibrated table departs from the nominal one, as small DH
 # deltas (drawn once per simulated arm, drivers/sim/robot_settings.py: sized so that the nominal
 # table misses the calibrated one's poses as three published real calibrations do, 2-4 mm over
 # +-0.3 rad of every joint, 6-10 mm over +-1.5).
-UR_FACTORY_CALIBRATION = ArmError(link_m=0.8e-3, twist_rad=math.radians(0.25), joint_zero_rad=math.radians(0.04))
+UR_FACTORY_CALIBRATION = ArmErrorModel(link_m=0.8e-3, twist_rad=math.radians(0.25), joint_zero_rad=math.radians(0.04))
 
 UR5_JOINT_LIMITS = np.array([[-2 * np.pi, 2 * np.pi]] * 6)
 

@@ -13,7 +13,7 @@ parameter set, and the reported pose carries reading noise: :data:`kinematics.UR
 scaled so that the RMS of the reported minus true TCP position over the dataset's samples is
 ``robot_error_mm`` (realised in ``Truth.robot_error_mm``). The dataset then holds the joints
 (``Dataset.joints``) and names the robot (a UR5, the flange as the TCP), as a recording does.
-With ``factory_calibration`` (an :class:`kinematics.ArmError`, e.g.
+With ``factory_calibration`` (an :class:`kinematics.ArmErrorModel`, e.g.
 :data:`kinematics.UR_FACTORY_CALIBRATION`) the robot's controller reports through its own
 calibrated table, the nominal UR5's perturbed once by a draw of it (``Truth.controller_arm``), as
 a real UR does: the joints come from that table's inverse, the true arm is that table perturbed,
@@ -79,7 +79,7 @@ def _rot(rng, deg):
 def simulate(wrist: int = 1, fixed: int = 1, n_groups: int = 5, per_group: int = 10, noise_px: float = 0.3,
              board: BoardSpec = BOARD_88, board_mount: str = "static", intrinsics: CameraIntrinsics | None = None,
              rng=None, min_corners: int = 8, noise_rng=None, robot_error_mm: float = 0.0,
-             robot_rng=None, factory_calibration: kinematics.ArmError | None = None) -> tuple[Dataset, Truth]:
+             robot_rng=None, factory_calibration: kinematics.ArmErrorModel | None = None) -> tuple[Dataset, Truth]:
     """A dataset of noisy corner observations and the truth that made it.
 
     ``rng`` seeds the geometry (and the noise unless ``noise_rng`` is given: same geometry,
@@ -186,7 +186,7 @@ def simulate(wrist: int = 1, fixed: int = 1, n_groups: int = 5, per_group: int =
     return Dataset(board=board, cameras=cams, views=views, samples=samples, source="synthetic"), truth
 
 
-def _real_arm(A: np.ndarray, error_mm: float, rng, factory: kinematics.ArmError | None = None):
+def _real_arm(A: np.ndarray, error_mm: float, rng, factory: kinematics.ArmErrorModel | None = None):
     """The true and reported poses of a real arm asked for poses ``A`` (N, 4, 4), its error
     :data:`kinematics.UR5_TYPICAL_ERROR` scaled to an RMS TCP position error of ``error_mm``
     against the table its controller reports through (the nominal UR5's, or with ``factory`` a

@@ -75,14 +75,14 @@ from hybrid_handeye.drivers.errors import DriverError
 from hybrid_handeye.drivers.sim.clock import CLOCKS
 from hybrid_handeye.kinematics import UR5_TYPICAL_ERROR as _UR5
 from hybrid_handeye.kinematics import UR_FACTORY_CALIBRATION as _FACTORY
-from hybrid_handeye.kinematics import ArmError
+from hybrid_handeye.kinematics import ArmErrorModel
 from hybrid_handeye.settings import parse_section, setting
 from hybrid_handeye.ur_arms import known_arm
 
 DEFAULT_START_JOINTS = (0.0, -1.9, 1.9, -1.571, -1.571, 0.0)
 
 
-def _dh_delta_settings(name: str, section: str, doc: str, sigmas: ArmError) -> type:
+def _dh_delta_settings(name: str, section: str, doc: str, sigmas: ArmErrorModel) -> type:
     """A settings class for a DH-delta section (``robot.sim.<section>``): the sigmas of every DH
     length, twist and joint zero, and the draw's seed; ``sigmas`` gives its defaults. Both
     sections have these fields; only their defaults differ."""
@@ -135,10 +135,10 @@ class SimMotionSettings:
     reading_noise: ReadingNoiseSettings | None = field(default_factory=ReadingNoiseSettings)
 
     @property
-    def arm_error(self) -> ArmError:
+    def arm_error(self) -> ArmErrorModel:
         """The error model in SI units (zero where a section is null)."""
         n = self.reading_noise or ReadingNoiseSettings(0.0, 0.0)
-        return ArmError(**_dh_sigmas(self.kinematic_error), translation_m=n.translation_mm * 1e-3,
+        return ArmErrorModel(**_dh_sigmas(self.kinematic_error), translation_m=n.translation_mm * 1e-3,
                         rotation_rad=math.radians(n.rotation_deg))
 
     @property
@@ -146,10 +146,10 @@ class SimMotionSettings:
         return _draw_seed(self.kinematic_error, self.seed)
 
     @property
-    def factory_error(self) -> ArmError:
+    def factory_error(self) -> ArmErrorModel:
         """The factory calibration's deltas in SI units (zero when null): the controller's table
         is ``factory_error.perturb(nominal)`` (drivers.sim.robot)."""
-        return ArmError(**_dh_sigmas(self.factory_calibration))
+        return ArmErrorModel(**_dh_sigmas(self.factory_calibration))
 
     @property
     def factory_seed(self) -> int:
@@ -157,7 +157,7 @@ class SimMotionSettings:
 
 
 def _dh_sigmas(section) -> dict[str, float]:
-    """A DH-delta section's sigmas as :class:`ArmError` fields in SI units (zero when null)."""
+    """A DH-delta section's sigmas as :class:`ArmErrorModel` fields in SI units (zero when null)."""
     if section is None:
         return {"link_m": 0.0, "twist_rad": 0.0, "joint_zero_rad": 0.0}
     return {"link_m": section.link_mm * 1e-3, "twist_rad": math.radians(section.twist_deg),
