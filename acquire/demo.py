@@ -91,7 +91,10 @@ def demo_rig(seed: int = 0, groups: int = DEFAULT_GROUPS, moves_per_group: int =
 
 
 @dataclass
-class CameraError:
+class CameraPoseDeviation:
+    """How far one camera's calibrated pose is from the simulation's truth (a row of the demo's
+    error table; not an exception)."""
+
     camera: str
     mount: str
     rotation_deg: float
@@ -106,11 +109,11 @@ class DemoOutcome:
     recording: Path
     calibration: Path
     report: Path | None
-    errors: list[CameraError] = field(default_factory=list)
+    errors: list[CameraPoseDeviation] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
 
 
-def true_errors(result, truth: dict) -> list[CameraError]:
+def true_errors(result, truth: dict) -> list[CameraPoseDeviation]:
     """Each camera's rotation (deg) and translation (mm) error against ``truth`` ({name: 4x4})."""
     import numpy as np
     from hybrid_handeye import transforms as tf
@@ -120,12 +123,12 @@ def true_errors(result, truth: dict) -> list[CameraError]:
         if name not in truth:
             continue
         rot, t = tf.pose_error(np.asarray(cam.T, dtype=float), np.asarray(truth[name], dtype=float))
-        out.append(CameraError(name, cam.mount, float(np.degrees(rot)), t * 1e3,
+        out.append(CameraPoseDeviation(name, cam.mount, float(np.degrees(rot)), t * 1e3,
                                cam.sigma_rotation_deg, cam.sigma_translation_mm))
     return out
 
 
-def error_table(errors: list[CameraError]) -> list[str]:
+def error_table(errors: list[CameraPoseDeviation]) -> list[str]:
     def f(v, spec):
         return "-" if v is None else format(v, spec)
 
