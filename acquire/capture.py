@@ -32,15 +32,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from hybrid_handeye import transforms as tf
-from hybrid_handeye.acquire.errors import SessionError
+from hybrid_handeye.acquire.errors import NotSteady, SessionError
 from hybrid_handeye.drivers.errors import DriverError
 from hybrid_handeye.recordings.model import CameraView, Sample
 from hybrid_handeye.settings import parse_section, setting
-
-
-class NotSteady(SessionError):
-    """The arm did not come to rest within ``capture.steady_timeout_s``."""
-
 
 POSITIVE = dict(lo=0, lo_open=True)  # at 0 no view or pose could ever pass
 NON_NEGATIVE = dict(lo=0)

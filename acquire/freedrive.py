@@ -13,8 +13,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from hybrid_handeye import transforms as tf
-from hybrid_handeye.acquire.capture import NotSteady, same_pose
-from hybrid_handeye.acquire.errors import SessionError
+from hybrid_handeye.acquire.capture import same_pose
+from hybrid_handeye.acquire.errors import NotSteady, SessionError
 from hybrid_handeye.acquire.live_estimate import group_title, move_line
 
 if TYPE_CHECKING:

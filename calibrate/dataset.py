@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 from hybrid_handeye.calibrate.bag_options import BagOptions
-from hybrid_handeye.calibrate.errors import CalibrationInputError
+from hybrid_handeye.calibrate.errors import CalibrationInputError, NoSamplesError
 from hybrid_handeye.calibrate.samples_csv import read_samples_csv
 from hybrid_handeye.recordings.rig import (
     BoardSpec,
@@ -93,10 +93,6 @@ class Dataset:
 
 
 # ---------------------------------------------------------------------------------------------- entry
-class NoSamplesError(CalibrationInputError):
-    """A finished recording without a single sample (load_recording tells a cut-off one apart)."""
-
-
 def load_dataset(path: str | Path, options: LoadOptions | None = None, progress=None) -> Dataset:
     """Observations from ``path``: an ``.mcap`` recording or a capture folder (``progress``: a
     calibrate.progress.Progress shown the board detection per view, or None)."""

@@ -8,3 +8,7 @@ class CalibrationInputError(Exception):
 class DegenerateDataError(CalibrationInputError):
     """The data cannot determine X and Y (no rotation, one rotation axis, too little motion);
     the message says which motions to add."""
+
+
+class NoSamplesError(CalibrationInputError):
+    """A finished recording without a single sample (load_recording tells a cut-off one apart)."""

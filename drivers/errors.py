@@ -40,3 +40,8 @@ class LimitViolation(DriverError):
 class FrameIntrinsicsMismatch(DriverError):
     """A camera's frames do not carry the intrinsics its driver reported at connect (an OAK whose
     sensor window changed mid-session: ``ImgFrame.getTransformation()``)."""
+
+
+class ControlLinkLost(RobotFault):
+    """The control interface's process ended or stopped answering: the RTDE link to the
+    controller is gone until the driver reconnects."""

@@ -32,7 +32,7 @@ import subprocess
 import sys
 from multiprocessing.connection import Connection
 
-from hybrid_handeye.drivers.errors import RobotFault
+from hybrid_handeye.drivers.errors import ControlLinkLost
 
 # What the driver calls on the control interface (ur_rtde 1.6 names); anything else is refused.
 METHODS = ("moveL", "stopL", "isSteady", "isProgramRunning", "reuploadScript", "getAsyncOperationProgressEx",
@@ -65,11 +65,6 @@ def in_use_message(error: str, host: str, upper_range_registers: bool) -> str:
     return (f"the UR controller at {host} answered IN_USE for an RTDE input register ur_rtde's control "
             f"program needs (registers {which}): an EtherNet/IP, PROFINET or MODBUS unit configured on the "
             f"robot, or another RTDE client, holds it. On the pendant (Installation > Fieldbus) {fix}.")
-
-
-class ControlLinkLost(RobotFault):
-    """The control interface's process ended or stopped answering: the RTDE link to the
-    controller is gone until the driver reconnects."""
 
 
 class AsyncStatus:

@@ -9,12 +9,11 @@ from hybrid_handeye import transforms as tf
 from hybrid_handeye.acquire.capture import (
     CameraModel,
     CaptureSettings,
-    NotSteady,
     ViewJudge,
     grab_all,
     wait_until_steady,
 )
-from hybrid_handeye.acquire.errors import SessionError
+from hybrid_handeye.acquire.errors import NotSteady, SessionError
 from hybrid_handeye.acquire.operator import PromptOperator, WatchingOperator
 from hybrid_handeye.drivers.base import Frame, RobotState
 from hybrid_handeye.drivers.errors import DriverError
