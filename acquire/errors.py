@@ -8,3 +8,27 @@ class SessionError(Exception):
 
 class NotSteady(SessionError):
     """The arm did not come to rest within ``capture.steady_timeout_s``."""
+
+
+class RigSettingError(SessionError):
+    """A driver refused a setting of the rig file: ``where`` names the file, ``problem`` is the
+    driver's message (its :class:`drivers.errors.DriverError` is the ``__cause__``)."""
+
+    def __init__(self, where: str, problem: str):
+        super().__init__(f"{where}: {problem}")
+        self.where = where
+        self.problem = problem
+
+
+class SessionStopped(SessionError):
+    """A user-fixable error (the ``__cause__``, also in ``cause``) stopped a session after
+    ``samples`` samples went to ``path``; the message adds that they are safe and ``hint``, how
+    to continue once the cause is fixed."""
+
+    def __init__(self, cause: BaseException, samples: int, path, hint: str):
+        super().__init__(f"{str(cause).rstrip()} The {samples} samples recorded so far are safe in {path}; once "
+                         f"that is fixed, {hint}.")
+        self.cause = cause
+        self.samples = samples
+        self.path = path
+        self.hint = hint

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 from hybrid_handeye import transforms as tf
-from hybrid_handeye.acquire.errors import SessionError
+from hybrid_handeye.acquire.errors import SessionError, SessionStopped
 from hybrid_handeye.drivers.errors import DriverError
 from hybrid_handeye.recordings.model import Sample, SessionMeta
 from hybrid_handeye.recordings.rig import Rig
@@ -139,6 +139,5 @@ def stopped(exc: BaseException, samples: int, path, progress: Callable[[str], No
         return SessionError(f"the disk is full ({exc.filename or path}): the {samples} samples recorded before are "
                             f"safe in {path}. Free some space, then {hint(path)}.")
     if isinstance(exc, DriverError | SessionError) and samples and "--resume" not in str(exc):
-        exc.args = (f"{str(exc).rstrip()} The {samples} samples recorded so far are safe in {path}; once that is "
-                    f"fixed, {hint(path)}.",)
+        return SessionStopped(exc, samples, path, hint(path))
     return None

@@ -30,7 +30,7 @@ from hybrid_handeye.acquire.capture import (
     camera_models,
     capture_sample,
 )
-from hybrid_handeye.acquire.errors import SessionError
+from hybrid_handeye.acquire.errors import RigSettingError, SessionError
 from hybrid_handeye.acquire.faults import FaultGuard
 from hybrid_handeye.acquire.freedrive import freedrive_gave_up, freedrive_group
 from hybrid_handeye.acquire.limiter import MotionLimiter, check_motion_enabled, robot_reachable
@@ -153,7 +153,7 @@ class Session:
             drivers = build_rig_drivers(self._raw_for_drivers())
         except DriverError as exc:
             if str(exc).startswith("rig file:") and self.rig.path is not None:  # name the file
-                exc.args = (f"{self.where}:{str(exc)[len('rig file:'):]}",)
+                raise RigSettingError(self.where, str(exc)[len("rig file:"):].lstrip()) from exc
             raise
         robot, cameras = drivers.robot, dict(drivers.cameras)
         missing = sorted(set(self.rig.cameras) - set(cameras))

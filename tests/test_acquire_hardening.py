@@ -5,16 +5,18 @@ is read-only, and the controller's own reachability check is honoured."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import yaml
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.acquire.cli import main
-from hybrid_handeye.acquire.errors import SessionError
+from hybrid_handeye.acquire.errors import RigSettingError, SessionError, SessionStopped
 from hybrid_handeye.acquire.faults import FaultGuard
 from hybrid_handeye.acquire.session import Session
 from hybrid_handeye.drivers.base import RobotState
-from hybrid_handeye.drivers.errors import RobotFault
+from hybrid_handeye.drivers.errors import DriverError, RobotFault
 from hybrid_handeye.drivers.sim.example import example_rig
 from hybrid_handeye.recordings import schemas
 from hybrid_handeye.recordings.model import SessionMeta
@@ -302,7 +304,6 @@ def test_only_the_limiter_sends_motion_commands_to_a_robot():
 
 
 def test_an_error_mid_session_says_the_samples_are_safe_and_how_to_resume(tmp_path):
-    from hybrid_handeye.drivers.errors import DriverError
     from hybrid_handeye.recordings.reader import open_recording
 
     raw = _sim_raw()
@@ -314,11 +315,15 @@ def test_an_error_mid_session_says_the_samples_are_safe_and_how_to_resume(tmp_pa
         if "move 2 of 4" in line:
             raise DriverError("camera 'fixed' was unplugged.")
 
-    with pytest.raises(DriverError) as err:
+    with pytest.raises(SessionStopped) as err:
         Session(parse_rig(raw), out, progress=progress).run()
     msg = str(err.value)
     assert msg.startswith("camera 'fixed' was unplugged.")
     assert "2 samples" in msg and f"--resume {out}" in msg
+    # a new error with the context as fields, raised from the driver's (which is left as it was)
+    assert isinstance(err.value.__cause__, DriverError) and err.value.cause is err.value.__cause__
+    assert str(err.value.__cause__) == "camera 'fixed' was unplugged."
+    assert (err.value.samples, err.value.path) == (2, out)
     assert len(open_recording(out).samples(load_images=False)) == 2
 
 
@@ -328,6 +333,11 @@ def test_a_bad_driver_setting_names_the_rig_file(tmp_path, capsys):
     rc, rig = _cli(tmp_path, raw, "--dry-run")
     err = " ".join(capsys.readouterr().err.split())
     assert rc == 2 and f"rig file {rig}: unknown key robot.sim.tiem_scale" in err
+    assert "rig file: " not in err and "Traceback" not in err  # named once, by the session
+    with pytest.raises(RigSettingError) as info:  # the session's error, with the file as a field
+        Session(parse_rig(raw, path=Path(rig)), None, dry_run=True, progress=lambda line: None).run()
+    assert info.value.where == f"rig file {rig}" and info.value.problem.startswith("unknown key robot.sim.tiem_scale")
+    assert isinstance(info.value.__cause__, DriverError) and str(info.value.__cause__).startswith("rig file: unknown")
 
 
 def test_freedrive_nobody_moves_ends_with_a_freedrive_message(tmp_path):
