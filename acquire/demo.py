@@ -155,12 +155,11 @@ def run_demo(out_dir: str | Path = DEFAULT_OUT, groups: int = DEFAULT_GROUPS, se
     outputs in ``out_dir`` are an error unless ``force``; then the old recording is replaced only
     once the new one is finished, the result swapped in whole."""
     import numpy as np
-    import yaml
     from hybrid_handeye.acquire.errors import SessionError
     from hybrid_handeye.acquire.session import run_session
     from hybrid_handeye.calibrate.pipeline import calibrate_path
     from hybrid_handeye.calibrate.result import read_calibration_yaml
-    from hybrid_handeye.recordings.rig import parse_rig
+    from hybrid_handeye.recordings.rig import parse_rig, rig_text
 
     if isinstance(groups, bool) or int(groups) < 1:
         raise SessionError(f"--groups must be a positive number of board poses, got {groups!r}.")
@@ -196,7 +195,7 @@ def run_demo(out_dir: str | Path = DEFAULT_OUT, groups: int = DEFAULT_GROUPS, se
                                            "--out DIR'")
     os.replace(taking, recording)
     tmp = rig_path.with_name(rig_path.name + ".tmp")
-    tmp.write_text("# The simulated rig of 'handeye demo'.\n" + yaml.safe_dump(raw, sort_keys=False))
+    tmp.write_text("# The simulated rig of 'handeye demo'.\n" + rig_text(raw))
     os.replace(tmp, rig_path)
     times["acquisition"] = time.perf_counter() - t0
 
@@ -236,9 +235,10 @@ def run(args) -> int:
 
 
 def _method(path: Path) -> str:
-    import yaml
+    from hybrid_handeye.calibrate.errors import CalibrationInputError
+    from hybrid_handeye.calibrate.result import read_calibration_yaml
 
     try:
-        return str((yaml.safe_load(path.read_text()) or {}).get("method", "?"))
-    except (OSError, yaml.YAMLError):
+        return read_calibration_yaml(path).method
+    except (OSError, CalibrationInputError):
         return "?"

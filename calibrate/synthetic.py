@@ -357,12 +357,12 @@ def write_capture_folder(dataset: Dataset, truth: Truth, folder, pad: int = 4, f
     from pathlib import Path
 
     import cv2
-    import yaml
     from hybrid_handeye.calibrate.samples_csv import write_samples_csv
+    from hybrid_handeye.recordings.rig import rig_text
 
     folder = Path(folder)
     (folder / "images").mkdir(parents=True, exist_ok=True)
-    (folder / "rig.yaml").write_text(yaml.safe_dump(rig_dict(dataset), sort_keys=False))
+    (folder / "rig.yaml").write_text(rig_text(rig_dict(dataset)))
     write_samples_csv(folder / "samples.csv", dataset.samples, dataset.joints)
     tex = board_texture(dataset.board)
     render_kw["rng"] = np.random.default_rng(render_kw.get("rng"))  # fresh image noise in every view

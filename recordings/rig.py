@@ -69,10 +69,16 @@ class Rig:
         return [n for n, c in self.cameras.items() if c.mount == "fixed"]
 
     def to_yaml(self) -> str:
-        return yaml.safe_dump(self.raw, sort_keys=False)
+        return rig_text(self.raw)
 
     def _where(self) -> str:
         return f"rig file {self.path}" if self.path else "rig file"
+
+
+def rig_text(raw: dict) -> str:
+    """A rig file's text for the plain mapping ``raw`` (keys in their order); :func:`parse_rig`
+    reads it back."""
+    return yaml.safe_dump(raw, sort_keys=False)
 
 
 def load_rig(path: str | Path) -> Rig:
