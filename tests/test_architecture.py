@@ -155,3 +155,126 @@ def test_the_ur_driver_loads_no_simulated_device():
             "print(sorted(m for m in sys.modules if m.startswith('hybrid_handeye.drivers.sim')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
     assert out.stdout.strip() == "[]", out.stdout
+
+
+# --------------------------------------------------------------------------- one owner per file format
+# Each on-disk format and the modules that write and read it, with the library calls that do the
+# reading and writing ("primitives", as dotted names after imports are resolved). A product module
+# that calls a primitive must own a format that uses it, so a second module writing or reading a
+# format (e.g. a yaml.safe_dump of a calibration outside its owner) fails the suite. Text built by
+# hand and written with Path.write_text is not seen: keep each format's writer beside its reader.
+YAML_IO = ("yaml.safe_load", "yaml.safe_dump", "yaml.load", "yaml.dump", "yaml.full_load",
+           "yaml.load_all", "yaml.safe_load_all", "yaml.dump_all", "yaml.safe_dump_all")
+CSV_IO = ("csv.reader", "csv.writer", "csv.DictReader", "csv.DictWriter",
+          "numpy.loadtxt", "numpy.savetxt", "numpy.genfromtxt")
+MCAP_READ = ("mcap.reader.make_reader", "mcap.reader.SeekingReader", "mcap.reader.NonSeekingReader",
+             "mcap.stream_reader.StreamReader")
+MCAP_WRITE = ("mcap.writer.Writer", "mcap_ros2.writer.Writer")
+FORMATS = {
+    "MCAP recording": (("recordings/writer.py", "recordings/reader.py"), MCAP_WRITE + MCAP_READ),
+    "ROS 2 bag (read only)": (("recordings/rosbag.py",), MCAP_READ),
+    "rig file": (("recordings/rig.py",), YAML_IO),
+    "calibration.yaml": (("calibrate/result.py",), YAML_IO),  # -> recordings/ (issue 21)
+    "initial guess (X, Y as YAML)": (("calibrate/result.py",), YAML_IO),
+    "pose table and samples.csv (CSV lines)": (("calibrate/csv_text.py",), CSV_IO),
+    "accuracy study table (CSV)": (("calibrate/study.py",), CSV_IO),
+}
+# Second owners being removed, each with the reason; an entry that no longer calls its primitive fails
+# (delete it then).
+PENDING = {
+    "recordings/recover.py": "reads calibration.yaml itself (recordings/ cannot import calibrate/); "
+                             "calibration.yaml moves into recordings/ (issue 21)",
+    "drivers/sim/controller/__main__.py": "`handeye sim-robot --rig` reads the rig file in drivers/, which may "
+                                          "not import recordings/rig.py",
+}
+
+
+def _primitive_calls(path: Path, primitives: set[str]) -> list[tuple[str, int]]:
+    """(primitive, line) for every use of a primitive in a file: ``yaml.safe_dump(...)`` after
+    ``import yaml``, ``np.loadtxt`` after ``import numpy as np``, ``Writer(...)`` after ``from
+    mcap.writer import Writer`` (any import, at module level or in a function)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    names: dict[str, str] = {}  # local name -> dotted name
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                names[a.asname or a.name.split(".")[0]] = a.name if a.asname else a.name.split(".")[0]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            for a in node.names:
+                names[a.asname or a.name] = f"{node.module}.{a.name}"
+
+    def dotted(n) -> str | None:
+        if isinstance(n, ast.Name):
+            return names.get(n.id)
+        if isinstance(n, ast.Attribute):
+            base = dotted(n.value)
+            return f"{base}.{n.attr}" if base else None
+        return None
+
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Name | ast.Attribute) and isinstance(getattr(node, "ctx", None), ast.Load):
+            d = dotted(node)
+            if d in primitives:
+                found.append((d, node.lineno))
+    return sorted(set(found), key=lambda x: x[1])
+
+
+def _product_sources():
+    for f, rel in _all_sources():
+        if rel.parts[0] not in ("tests", "benchmarks", "examples", "docs", "scripts"):
+            yield f, rel.as_posix()
+
+
+def _format_violations(sources, formats=FORMATS, pending=PENDING) -> list[str]:
+    every = {p for _, prims in formats.values() for p in prims}
+    allowed: dict[str, set[str]] = {}  # module -> primitives its formats use
+    for owners, prims in formats.values():
+        for m in owners:
+            allowed.setdefault(m, set()).update(prims)
+    bad = []
+    for f, rel in sources:
+        if rel in pending:
+            continue
+        for prim, line in _primitive_calls(f, every):
+            if prim not in allowed.get(rel, set()):
+                owners = [n for n, (o, p) in formats.items() if prim in p]
+                bad.append(f"{rel}:{line} calls {prim} (the owner of {' / '.join(owners)} does that)")
+    return bad
+
+
+def test_each_file_format_has_one_owner():
+    bad = _format_violations(list(_product_sources()))
+    assert not bad, "a file format is written or read outside its owner:\n" + "\n".join(bad)
+
+
+def test_each_format_owner_and_pending_entry_is_true():
+    """The table stays true: every owner exists and calls its primitives, and a pending second
+    owner that no longer calls one is removed from PENDING."""
+    stale = []
+    for name, (owners, prims) in FORMATS.items():
+        for m in owners:
+            if not (ROOT / m).is_file() or not _primitive_calls(ROOT / m, set(prims)):
+                stale.append(f"{name}: {m} does not exist or reads and writes nothing of it")
+    every = {p for _, prims in FORMATS.values() for p in prims}
+    for m in PENDING:
+        if not (ROOT / m).is_file() or not _primitive_calls(ROOT / m, every):
+            stale.append(f"PENDING {m} no longer reads or writes a format: remove it")
+    assert not stale, "\n".join(stale)
+
+
+def test_format_checker_sees_a_second_writer(tmp_path):
+    """A second module dumping a calibration, reading a rig or writing MCAP is caught, whatever the
+    import spelling; the owner itself is not."""
+    second = tmp_path / "second.py"
+    second.write_text("import yaml as y\nimport numpy as np\nfrom mcap.writer import Writer as W\n\n"
+                      "def save(d, f):\n    y.safe_dump(d, f)\n\n"
+                      "def rows(p):\n    return np.loadtxt(p)\n\n"
+                      "def start(f):\n    from mcap.reader import make_reader\n    W(f)\n    return make_reader(f)\n")
+    bad = _format_violations([(second, "calibrate/second.py")])
+    assert [b.split(" calls ")[1].split(" ")[0] for b in bad] == [
+        "yaml.safe_dump", "numpy.loadtxt", "mcap.writer.Writer", "mcap.reader.make_reader"], bad
+    assert not _format_violations([(second, "calibrate/second.py")],
+                                  {"x": (("calibrate/second.py",), YAML_IO + CSV_IO + MCAP_WRITE + MCAP_READ)})
+    assert _format_violations([(ROOT / "recordings/rig.py", "recordings/rig.py")]) == []
+    assert _format_violations([(ROOT / "recordings/rig.py", "acquire/rig_copy.py")])  # the same code elsewhere
