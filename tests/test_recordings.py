@@ -540,3 +540,36 @@ def test_inspect_summarises_many_damaged_chunks(tmp_path, monkeypatch, capsys):
     assert "handeye recover" in block[1]
     assert main(["inspect", str(path), "--all"]) == 0
     assert capsys.readouterr().out.count("damaged in bytes") == n
+
+
+def test_each_message_kind_decodes_what_its_encode_wrote():
+    """recordings/messages.py pairs each encode with its decode: through the JSON on disk, a view
+    (its detection, board pose, verdict), a sample, an event, an image and a static transform come
+    back as they went in."""
+    from hybrid_handeye.recordings import messages
+    from hybrid_handeye.recordings.model import StaticTransform
+
+    def on_disk(d: dict) -> dict:
+        return json.loads(schemas.dumps(d))
+
+    meta = synthetic_meta(("wrist", "fixed"), size=(32, 24))
+    sample = synthetic_sample(3, 1, meta, np.random.default_rng(5), unseen=("fixed",))
+    views = {}
+    for cam, view in sample.views.items():
+        enc = messages.encode_view(view, sample, view.image, view.image_format, "png")
+        assert enc.view["has_image"] == (view.image is not None) and len(enc.corners["points"]) <= 1
+        image = messages.decode_image(on_disk(messages.encode_image(cam, enc.time_ns, view.image, "png")))
+        assert image == view.image
+        index, back = messages.decode_view(on_disk(enc.view), image)
+        assert index == sample.index
+        assert_view_equal(back, view)
+        views[cam] = back
+    assert_sample_equal(messages.decode_sample(on_disk(messages.encode_sample(sample, list(views))), views), sample)
+    with pytest.raises(ValueError, match="lists views of fixed"):
+        messages.decode_sample(on_disk(messages.encode_sample(sample, list(views))), {"wrist": views["wrist"]})
+    ev = Event("retry", 123_456_789_012, group=2, message="camera fixed: no frame", data={"attempt": 2})
+    assert messages.decode_event(on_disk(messages.encode_event(ev))) == ev
+    T = sample.T_base_tcp
+    st = messages.decode_static_transform(on_disk(messages.encode_transform("tcp", "wrist", T, 42)))
+    assert (st.parent, st.child, st.host_time_ns) == ("tcp", "wrist", 42) and isinstance(st, StaticTransform)
+    np.testing.assert_allclose(st.T_parent_child, T, rtol=0, atol=1e-12)
