@@ -91,7 +91,10 @@ def demo_rig(seed: int = 0, groups: int = DEFAULT_GROUPS, moves_per_group: int =
 
 
 @dataclass
-class CameraError:
+class CameraPoseDeviation:
+    """How far one camera's calibrated pose is from the simulation's truth (a row of the demo's
+    error table; not an exception)."""
+
     camera: str
     mount: str
     rotation_deg: float
@@ -106,11 +109,11 @@ class DemoOutcome:
     recording: Path
     calibration: Path
     report: Path | None
-    errors: list[CameraError] = field(default_factory=list)
+    errors: list[CameraPoseDeviation] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
 
 
-def true_errors(result, truth: dict) -> list[CameraError]:
+def true_errors(result, truth: dict) -> list[CameraPoseDeviation]:
     """Each camera's rotation (deg) and translation (mm) error against ``truth`` ({name: 4x4})."""
     import numpy as np
     from hybrid_handeye import transforms as tf
@@ -120,12 +123,12 @@ def true_errors(result, truth: dict) -> list[CameraError]:
         if name not in truth:
             continue
         rot, t = tf.pose_error(cam.T_mount, np.asarray(truth[name], dtype=float))
-        out.append(CameraError(name, cam.mount, float(np.degrees(rot)), t * 1e3,
+        out.append(CameraPoseDeviation(name, cam.mount, float(np.degrees(rot)), t * 1e3,
                                cam.sigma_rotation_deg, cam.sigma_translation_mm))
     return out
 
 
-def error_table(errors: list[CameraError]) -> list[str]:
+def error_table(errors: list[CameraPoseDeviation]) -> list[str]:
     def f(v, spec):
         return "-" if v is None else format(v, spec)
 
@@ -155,14 +158,13 @@ def run_demo(out_dir: str | Path = DEFAULT_OUT, groups: int = DEFAULT_GROUPS, se
     outputs in ``out_dir`` are an error unless ``force``; then the old recording is replaced only
     once the new one is finished, the result swapped in whole."""
     import numpy as np
-    import yaml
     from hybrid_handeye.acquire.errors import SessionError
     from hybrid_handeye.acquire.planner import MAX_MOVES_PER_GROUP
     from hybrid_handeye.acquire.session import run_session
     from hybrid_handeye.calibrate.pipeline import calibrate_path
     from hybrid_handeye.calibrate.result import read_calibration_yaml
     from hybrid_handeye.recordings.calibration_file import CALIBRATION_FILE
-    from hybrid_handeye.recordings.rig import parse_rig
+    from hybrid_handeye.recordings.rig import parse_rig, rig_text
 
     if isinstance(groups, bool) or int(groups) < 1:
         raise SessionError(f"--groups must be a positive number of board poses, got {groups!r}.")
@@ -201,7 +203,7 @@ def run_demo(out_dir: str | Path = DEFAULT_OUT, groups: int = DEFAULT_GROUPS, se
                                            "--out DIR'")
     os.replace(taking, recording)
     tmp = rig_path.with_name(rig_path.name + ".tmp")
-    tmp.write_text("# The simulated rig of 'handeye demo'.\n" + yaml.safe_dump(raw, sort_keys=False))
+    tmp.write_text("# The simulated rig of 'handeye demo'.\n" + rig_text(raw))
     os.replace(tmp, rig_path)
     times["acquisition"] = time.perf_counter() - t0
 

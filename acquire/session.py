@@ -5,7 +5,7 @@ metadata; then for each board pose the operator places the board (simulated: Sim
 a prompt, or watching the fixed camera), the wrist camera's view of the board is planned around
 (:mod:`acquire.planner`), and the arm visits the planned poses through the one motion gate
 (:mod:`acquire.limiter`), each followed by a capture (:mod:`acquire.capture`). After each group
-the calibration so far is shown (:mod:`acquire.progress`).
+the calibration so far is shown (:mod:`acquire.live_estimate`).
 
 Robustness: every sample is flushed to disk as it is taken (the writer's guarantee); Ctrl-C and
 errors close the file cleanly; ``resume=`` continues a recording, skipping its completed
@@ -30,15 +30,22 @@ from hybrid_handeye.acquire.capture import (
     camera_models,
     capture_sample,
 )
-from hybrid_handeye.acquire.errors import SessionError
+from hybrid_handeye.acquire.errors import RigSettingError, SessionError
 from hybrid_handeye.acquire.faults import FaultGuard
 from hybrid_handeye.acquire.freedrive import freedrive_gave_up, freedrive_group
 from hybrid_handeye.acquire.limiter import MotionLimiter, check_motion_enabled, robot_reachable
 from hybrid_handeye.acquire.live.observer import SessionObserver
+from hybrid_handeye.acquire.live_estimate import (
+    camera_pairs,
+    estimate,
+    estimate_lines,
+    group_title,
+    move_line,
+    plan_lines,
+)
 from hybrid_handeye.acquire.operator import place_board
 from hybrid_handeye.acquire.path_check import PathChecker, arm_model_of, board_capsules, camera_capsule
 from hybrid_handeye.acquire.planner import BoardView, PathStart, Plan, aim_at_board, axis_spread, plan_group
-from hybrid_handeye.acquire.progress import camera_pairs, estimate, estimate_lines, group_title, move_line, plan_lines
 from hybrid_handeye.acquire.resume import Resumed, check_output, read_resume, resume_hint, stopped
 from hybrid_handeye.acquire.settings import acquire_settings, rig_where
 from hybrid_handeye.acquire.signals import as_interrupt
@@ -148,7 +155,7 @@ class Session:
             drivers = build_rig_drivers(self._raw_for_drivers())
         except DriverError as exc:
             if str(exc).startswith("rig file:") and self.rig.path is not None:  # name the file
-                exc.args = (f"{self.where}:{str(exc)[len('rig file:'):]}",)
+                raise RigSettingError(self.where, str(exc)[len("rig file:"):].lstrip()) from exc
             raise
         robot, cameras = drivers.robot, dict(drivers.cameras)
         missing = sorted(set(self.rig.cameras) - set(cameras))
