@@ -95,8 +95,9 @@ class OakDevice:
         same = [m for m in self.members if m.socket_name == cam.socket_name]
         if same:
             raise DriverError(f"rig file: {same[0].where} and {cam.where} both name socket {cam.socket_name} of "
-                              f"the OAK device {self.describe()}; one sensor delivers one camera's frames. Give "
-                              "each camera its own socket (or device_id).")
+                              f"the OAK device {self.describe()}; one sensor delivers one camera's frames. On two "
+                              "devices, give each camera its device_id ('handeye devices' lists them); on one "
+                              "device, give each camera its own socket.")
         self.members.append(cam)
 
     def describe(self) -> str:

@@ -59,7 +59,8 @@ def test_real_cameras_on_the_simulated_robot_do_not_break_the_simulated_operator
     from hybrid_handeye.drivers.factory import build_rig_drivers
 
     raw = example_rig(640, 480)
-    raw["cameras"] = {"w": {"mount": "wrist", "driver": "oak"}, "f": {"mount": "fixed", "driver": "oak"}}
+    raw["cameras"] = {"w": {"mount": "wrist", "driver": "oak", "device_id": "14442C10D13EABCE00"},
+                      "f": {"mount": "fixed", "driver": "oak", "device_id": "19443010A1B2C3D400"}}
     drivers = build_rig_drivers(raw)
     before = drivers.world.T_base_board.copy()
     assert drivers.operator.place_board(1).shape == (4, 4)

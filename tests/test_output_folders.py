@@ -40,13 +40,15 @@ def test_force_replaces_the_result_and_leaves_the_users_own_files(csv, tmp_path)
     assert main(["calibrate", str(csv), "--out", str(out)]) == 0
     (out / "report_files" / "my_notes.txt").write_text("mine, beside the figures")
     (out / "notes.txt").write_text("mine")
-    old_figures = sorted(p.name for p in (out / "report_files").glob("*.png"))
-    assert old_figures
+    def figures():
+        return sorted(p.name for p in (out / "report_files").iterdir() if p.name != "my_notes.txt")
+
+    assert figures()  # the report's charts (SVG) and drawn views
     assert main(["calibrate", str(csv), "--out", str(out), "--method", "closed-form", "--force"]) == 0
     assert _method(out) == "closed-form"
     assert (out / "report_files" / "my_notes.txt").read_text() == "mine, beside the figures"
     assert (out / "notes.txt").read_text() == "mine"
-    assert (out / "report.html").exists() and sorted(p.name for p in (out / "report_files").glob("*.png"))
+    assert (out / "report.html").exists() and figures()
 
 
 def test_a_no_report_run_leaves_no_older_report_or_export_beside_the_new_result(csv, tmp_path, capsys):
