@@ -18,7 +18,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--freedrive", action="store_true",
                    help="the operator moves the arm by hand; the tool captures whenever the arm is held still")
     p.add_argument("--target-sigma-mm", type=float, metavar="MM",
-                   help="stop once every camera's 1-sigma translation uncertainty is at most this")
+                   help="stop (after the move that gets there) once every camera's 1-sigma translation "
+                        "uncertainty is at most this")
+    p.add_argument("--target-sigma-deg", type=float, metavar="DEG",
+                   help="stop once every camera's 1-sigma rotation uncertainty is at most this (with "
+                        "--target-sigma-mm: once both are reached)")
     p.add_argument("--quiet", action="store_true", help="print only the summary")
     live_options.add_arguments(p)  # --view PORT, --view-host, --foxglove PORT
 
@@ -39,7 +43,7 @@ def run(args) -> int:
         summary = run_session(rig, args.out, move=True if args.move else None, dry_run=args.dry_run,
                               resume=args.resume, groups=args.groups, progress=live.progress,
                               target_sigma_mm=args.target_sigma_mm, freedrive=True if args.freedrive else None,
-                              observer=live.observer)
+                              observer=live.observer, target_sigma_deg=args.target_sigma_deg)
     if args.dry_run:
         print(f"dry run: {len(summary.planned)} poses planned; nothing was moved or recorded")
         return 0

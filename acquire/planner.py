@@ -23,6 +23,11 @@ Rig file section ``plan:`` (all optional)::
       seed: 0
       wrist_guess: [x, y, z, rx, ry, rz]   # rough T_tcp_wrist for the pivot (default: the
                                           # camera's true_pose on a simulated rig, else the tcp)
+      strategy: geometric        # geometric (these poses) | information (acquire/info_planner.py:
+                                 # the moves chosen among `candidates` such poses by what they teach)
+      candidates: 40             # poses the information planner chooses each group's moves from
+      min_gain: 0.0              # information: end a group early when one more move would shrink
+                                 # the worst 1-sigma by less than this fraction (0: never)
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ from hybrid_handeye.acquire.errors import SessionError
 from hybrid_handeye.settings import parse_section, setting
 
 MODES = ("auto", "freedrive")
+STRATEGIES = ("geometric", "information")
 ANGLE = dict(lo=0, hi=90, lo_open=True)  # degrees in (0, 90]
 
 
@@ -65,6 +71,9 @@ class PlanSettings:
     mode: str = setting("auto", choices=MODES)
     seed: int = setting(0, lo=0)
     wrist_guess: Any | None = setting(None, convert=_wrist_guess)  # 4x4 T_tcp_wrist (ndarray) or None
+    strategy: str = setting("geometric", choices=STRATEGIES)
+    candidates: int = setting(40, lo=1)
+    min_gain: float = setting(0.0, lo=0, hi=1)
 
     @classmethod
     def from_section(cls, section: dict | None, where: str = "rig file") -> PlanSettings:

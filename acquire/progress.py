@@ -158,6 +158,22 @@ def _with_arm(est: PairEstimate, data, sol, joints, robot, accuracy):
     return with_arm_share(sol, share)
 
 
+def target_reached(estimates: list[PairEstimate], target_mm: float | None, target_deg: float | None) -> bool:
+    """Every camera pair's worst translation 1-sigma at most ``target_mm`` and rotation 1-sigma at
+    most ``target_deg`` (None: not asked for; both None: never reached). One board pose leaves Y
+    resting on a single view of the board: never before two."""
+    if not estimates or (target_mm is None and target_deg is None):
+        return False
+    for e in estimates:
+        if e.groups < 2 or e.sigma_X is None or e.sigma_Y is None:
+            return False
+        if target_mm is not None and max(e.sigma_X[1], e.sigma_Y[1]) > target_mm:
+            return False
+        if target_deg is not None and max(e.sigma_X[0], e.sigma_Y[0]) > target_deg:
+            return False
+    return True
+
+
 # ---------------------------------------------------------------- lines -----------------------------------
 def group_title(gid: int, pos: int, n_groups: int) -> str:
     """``"group 3 of 5"``; a board pose taken again (an incomplete group before it) keeps its own

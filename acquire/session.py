@@ -37,7 +37,15 @@ from hybrid_handeye.acquire.limiter import MotionLimiter, check_motion_enabled, 
 from hybrid_handeye.acquire.live.observer import SessionObserver
 from hybrid_handeye.acquire.operator import place_board
 from hybrid_handeye.acquire.planner import BoardView, Plan, aim_at_board, axis_spread, plan_group
-from hybrid_handeye.acquire.progress import camera_pairs, estimate, estimate_lines, group_title, move_line, plan_lines
+from hybrid_handeye.acquire.progress import (
+    camera_pairs,
+    estimate,
+    estimate_lines,
+    group_title,
+    move_line,
+    plan_lines,
+    target_reached,
+)
 from hybrid_handeye.acquire.resume import Resumed, check_output, read_resume, resume_hint, stopped
 from hybrid_handeye.acquire.settings import acquire_settings, rig_where
 from hybrid_handeye.acquire.summary import SessionSummary
@@ -56,7 +64,7 @@ class Session:
                  resume=None, groups: int | None = None, progress: Callable[[str], None] = print,
                  target_sigma_mm: float | None = None, freedrive: bool | None = None,
                  operator=None, sleep: Callable[[float], None] = time.sleep, observer: SessionObserver | None = None,
-                 continue_hint=resume_hint):
+                 continue_hint=resume_hint, target_sigma_deg: float | None = None):
         self.rig = rig
         self.observer = observer if observer is not None else SessionObserver()  # live view hooks
         self.continue_hint = continue_hint  # path -> how to go on after a stop (the demo has no --resume)
@@ -83,7 +91,11 @@ class Session:
         self.n_moves = self.plan_settings.moves_per_group
         if target_sigma_mm is not None and not (np.isfinite(target_sigma_mm) and target_sigma_mm > 0):
             raise SessionError(f"--target-sigma-mm must be a positive number of millimetres, got {target_sigma_mm}.")
-        self.target_sigma_mm = target_sigma_mm
+        if target_sigma_deg is not None and not (np.isfinite(target_sigma_deg) and target_sigma_deg > 0):
+            raise SessionError(f"--target-sigma-deg must be a positive number of degrees, got {target_sigma_deg}.")
+        self.target_sigma_mm, self.target_sigma_deg = target_sigma_mm, target_sigma_deg
+        self.target_reached = False  # set after the move that reached the target
+        self.group_moves = self.n_moves  # the moves the current group needs (the information plan may end it early)
         self.progress = progress
         self.operator = operator
         self.sleep = sleep
@@ -162,6 +174,7 @@ class Session:
                 operator = self._real_operator()
             self.operator = operator
             self.models, intrinsics = camera_models(self.rig, cameras)
+            self.intrinsics = intrinsics
             self.judge = ViewJudge(self.rig.board, self.capture_settings)
             self.faults = FaultGuard(robot, operator, simulated=self.simulated,
                                      wait_s=self.session_settings.robot_fault_wait_s, progress=self.progress,
@@ -267,12 +280,14 @@ class Session:
                             "skip events: poses out of reach, refused by the envelope, or views rejected). Place "
                             "the board nearer the middle of the cameras' views, widen the motion section of the "
                             f"{self.where} or lower plan.moves_per_group, then --resume {self.writer.path}.")
-                if complete and self._report_estimate():
+                if complete and (self._report_estimate() or self.target_reached):
                     self.summary.stopped_early = True
                     self.summary.target_sigma_mm = self.target_sigma_mm
-                    self.progress(f"target uncertainty {self.target_sigma_mm} mm reached; stopping.")
+                    self.summary.target_sigma_deg = self.target_sigma_deg
+                    self.progress(f"target uncertainty reached (every camera's {self.summary.target_text()}); "
+                                  "stopping.")
                     self.event("note", None, "target uncertainty reached",
-                                {"target_sigma_mm": self.target_sigma_mm})
+                                {"target_sigma_mm": self.target_sigma_mm, "target_sigma_deg": self.target_sigma_deg})
                     break
             self.summary.path = self.writer.path
 
@@ -363,9 +378,9 @@ class Session:
             got = freedrive_group(self, gid, pos, self._simulated_hand(gid, T_home, home))
         else:
             got = self._auto_group(gid, pos, T_home, home)
-        complete = got >= self.n_moves
-        self.writer.write_event(Event("group_end", time.time_ns(), group=gid,
-                                      message=f"{got} of {self.n_moves} moves" + ("" if complete else " (incomplete)"),
+        complete = got >= self.group_moves or self.target_reached
+        told = f"{got} of {self.group_moves} moves" + ("" if complete else " (incomplete)")
+        self.writer.write_event(Event("group_end", time.time_ns(), group=gid, message=told,
                                       data={"complete": complete, "samples": got}))
         if not complete:
             self.progress(f"group {group_number(gid)}: only {got} of {self.n_moves} good samples; this board pose "
@@ -400,16 +415,24 @@ class Session:
                           f"camera, axis spread {spread:.2f}")
         return plan
 
+    def _targets(self, gid: int, T_home, home: Capture, need: int, round_: int) -> list[np.ndarray]:
+        if self.plan_settings.strategy == "information":
+            from hybrid_handeye.acquire.info_planner import session_plan
+
+            return session_plan(self, gid, T_home, home, need, round_)
+        return self._plan(gid, T_home, home, need, round_).targets
+
     def _auto_group(self, gid: int, pos: int, T_home, home: Capture) -> int:
         got = 0
+        self.group_moves = self.n_moves
         for round_ in range(REPLACEMENT_ROUNDS + 1):
-            need = self.n_moves - got
-            if need <= 0:
+            need = self.group_moves - got
+            if need <= 0 or self.target_reached:
                 break
-            plan = self._plan(gid, T_home, home, need, round_)
+            targets = self._targets(gid, T_home, home, need, round_)
             if round_:
                 self.progress(f"  planning {need} replacement poses")
-            for T in plan.targets:
+            for T in targets:
                 if not self._move(T, gid):
                     continue
                 cap = None
@@ -423,13 +446,15 @@ class Session:
                     self.write(cap)
                 if cap.complete:
                     got += 1
-                    self.progress(move_line(group_title(gid, pos, self.n_groups), got, self.n_moves, cap))
+                    self.progress(move_line(group_title(gid, pos, self.n_groups), got, self.group_moves, cap))
+                    if self._target_after_move():
+                        break
                 else:
                     self.event("skip", gid, f"pose dropped: {cap.reasons()}",
                                 {"reasons": cap.reasons(), "corners": cap.corners()})
                     self.progress(move_line(group_title(gid, pos, self.n_groups), got, self.n_moves, cap,
                                             " -- rejected, will be replaced"))
-                if got >= self.n_moves:
+                if got >= self.group_moves:
                     break
         self._move(T_home, gid)
         return got
@@ -463,11 +488,16 @@ class Session:
             if e.problem is None and e.X is not None and e.groups >= 2:
                 self.X_guess[e.wrist] = e.X  # plan and aim with the measured mounts from now on
                 self.Y_guess[e.fixed] = e.Y
-        if self.target_sigma_mm is None:
+        return target_reached(ests, self.target_sigma_mm, self.target_sigma_deg)
+
+    def _target_after_move(self) -> bool:
+        """With a target: True (and ``target_reached`` set) once the live estimate after this move reaches it."""
+        if self.target_sigma_mm is None and self.target_sigma_deg is None:
             return False
-        # one board pose leaves Y resting on a single view of the board: never stop before two
-        worst = [e.worst_sigma_mm() if e.groups >= 2 else None for e in ests]
-        return all(w is not None and w <= self.target_sigma_mm for w in worst)
+        ests = [estimate(self.samples, w, f, robot=self.writer.meta.robot, accuracy=self.kinematic_accuracy)
+                for w, f in camera_pairs(self.wrist, self.fixed)]
+        self.target_reached = target_reached(ests, self.target_sigma_mm, self.target_sigma_deg)
+        return self.target_reached
 
     def _dry_run(self) -> SessionSummary:
         gid = 0
@@ -486,15 +516,17 @@ class Session:
 def run_session(rig: Rig, out_path, *, move: bool | None = None, dry_run: bool = False, resume=None,
                 groups: int | None = None, progress: Callable[[str], None] = print,
                 target_sigma_mm: float | None = None, freedrive: bool | None = None,
-                operator=None, observer: SessionObserver | None = None, continue_hint=resume_hint) -> SessionSummary:
+                operator=None, observer: SessionObserver | None = None, continue_hint=resume_hint,
+                target_sigma_deg: float | None = None) -> SessionSummary:
     """Runs a guided acquisition on ``rig`` into ``out_path`` (a new .mcap) or continues
     ``resume=REC.mcap``. A real robot moves only with ``move=True`` or ``motion.allow: true``;
     ``dry_run`` plans the first group without moving or recording; ``groups`` overrides
     ``plan.groups``; ``target_sigma_mm`` stops once every camera's 1-sigma translation is at most
-    that; ``freedrive`` overrides ``plan.mode``; ``operator`` (``place_board(group, n_groups,
+    that (``target_sigma_deg``: and every rotation 1-sigma at most that), checked after every move;
+    ``freedrive`` overrides ``plan.mode``; ``operator`` (``place_board(group, n_groups,
     hint=...)``) replaces the rig's or the terminal's; ``observer`` (the live view) is told;
     ``continue_hint(path)`` says how to go on after a stop."""
     session = Session(rig, out_path, move=move, dry_run=dry_run, resume=resume, groups=groups, progress=progress,
                       target_sigma_mm=target_sigma_mm, freedrive=freedrive, operator=operator, observer=observer,
-                      continue_hint=continue_hint)
+                      continue_hint=continue_hint, target_sigma_deg=target_sigma_deg)
     return session.run()

@@ -25,6 +25,7 @@ class SessionSummary:
     stopped_early: bool = False  # --target-sigma-mm reached
     resumed: bool = False
     target_sigma_mm: float | None = None
+    target_sigma_deg: float | None = None
     groups_in_file: set[int] = field(default_factory=set)  # every group holding a sample (complete or not)
 
     def groups_text(self) -> str:
@@ -41,5 +42,14 @@ class SessionSummary:
         """Why the session ended where it did, for the final lines (--quiet prints them too)."""
         if self.stopped_early:
             return [f"stopped early after {self.groups_completed} of {self.groups_planned} groups: every camera's "
-                    f"1-sigma translation reached the target of {self.target_sigma_mm:g} mm (--target-sigma-mm)."]
+                    f"{self.target_text()}."]
         return []
+
+    def target_text(self) -> str:
+        """What reached which target: the translation's and/or the rotation's."""
+        parts = []
+        if self.target_sigma_mm is not None:
+            parts.append(f"1-sigma translation reached the target of {self.target_sigma_mm:g} mm (--target-sigma-mm)")
+        if self.target_sigma_deg is not None:
+            parts.append(f"1-sigma rotation reached the target of {self.target_sigma_deg:g} deg (--target-sigma-deg)")
+        return " and ".join(parts)

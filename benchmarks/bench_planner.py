@@ -1,0 +1,155 @@
+"""The information planner against the geometric one on simulated sessions.
+
+Each run is a whole simulated session (examples/sim_rig.yaml's rig on the virtual clock: rendered
+images, detection, PnP, the live estimate; the arm with its factory calibration and kinematic
+error on, the defaults), ``--groups`` board placements x ``--moves`` arm moves, once with
+``plan.strategy: geometric`` and once with ``information``, on the same seed (the same arm error
+draw and the same simulated operator). Three layouts: the example cell; ``high``: the fixed camera
+higher and further back, looking down more steeply; ``side``: the fixed camera to the robot's
+other side and the wrist camera mounted further off the flange, tilted. After each placement the
+live estimate (what the session shows: pose-level maximum likelihood with the arm's kinematic
+share in its 1-sigma) gives the worst of the cameras' translation and rotation 1-sigma and the
+worst true error against the simulated truth.
+
+Printed per layout and seed: the worst 1-sigma (mm / deg) and worst true error (mm / deg) after
+every placement for both strategies; the placements the information plan needs to reach the
+geometric plan's final 1-sigma (translation and rotation both; target <= 2/3 of ``--groups``);
+the final ratios information / geometric of the worst 1-sigma and the true error (target <= 0.75);
+the information planner's time per decision (one greedy pick among the candidates). The
+summary rows give the same over all seeds (ratios: geometric mean; errors: RMS over seeds).
+
+    .venv/bin/python benchmarks/bench_planner.py [--seeds 0 1] [--layouts example high side]
+                     [--groups 5] [--moves 10] [--candidates 40]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+from hybrid_handeye import transforms as tf
+from hybrid_handeye.acquire import info_planner
+from hybrid_handeye.acquire.live.observer import SessionObserver
+from hybrid_handeye.acquire.session import run_session
+from hybrid_handeye.recordings.rig import parse_rig
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _look(eye, target, up=(0.0, 0.0, 1.0)) -> list:
+    from hybrid_handeye.calibrate.synthetic import look_at
+
+    return look_at(np.asarray(eye, float), np.asarray(target, float), up).tolist()
+
+
+def layout(name: str, seed: int, strategy: str, groups: int, moves: int, candidates: int) -> dict:
+    raw = yaml.safe_load((ROOT / "examples" / "sim_rig.yaml").read_text())
+    raw["robot"]["sim"].update(clock="virtual", seed=int(seed))
+    raw["plan"] = dict(raw.get("plan") or {}, groups=groups, moves_per_group=moves, strategy=strategy,
+                       candidates=candidates, seed=int(seed))
+    if name == "high":
+        raw["cameras"]["fixed"]["true_pose"] = _look([-0.55, 0.55, 0.95], [0.45, 0.05, 0.0])
+    elif name == "side":
+        raw["cameras"]["fixed"]["true_pose"] = _look([-0.3, -0.65, 0.6], [0.45, 0.05, 0.0])
+        T = np.asarray(raw["cameras"]["wrist"]["true_pose"], float)
+        raw["cameras"]["wrist"]["true_pose"] = (T @ tf.make_T(tf.exp_so3(np.radians([8.0, -6.0, 0.0])),
+                                                              [0.02, 0.01, 0.02])).tolist()
+    elif name != "example":
+        raise SystemExit(f"unknown layout {name!r}")
+    return raw
+
+
+class Recorder(SessionObserver):
+    def __init__(self, truth: dict):
+        self.truth = truth
+        self.rows: list[tuple[float, float, float, float]] = []  # per placement: sigma mm, deg, error mm, deg
+
+    def estimated(self, estimates, groups_completed):
+        s_mm = s_deg = e_mm = e_deg = np.nan
+        ok = [e for e in estimates if e.sigma_X is not None and e.sigma_Y is not None]
+        if ok and len(ok) == len(estimates):
+            s_mm = max(max(e.sigma_X[1], e.sigma_Y[1]) for e in ok)
+            s_deg = max(max(e.sigma_X[0], e.sigma_Y[0]) for e in ok)
+            errs = [tf.pose_error(T, self.truth[n]) for e in ok for n, T in ((e.wrist, e.X), (e.fixed, e.Y))]
+            e_mm = max(t for _, t in errs) * 1e3
+            e_deg = max(np.degrees(r) for r, _ in errs)
+        self.rows.append((s_mm, s_deg, e_mm, e_deg))
+
+
+def run(raw: dict, tmp: Path) -> tuple[np.ndarray, float]:
+    rig = parse_rig(copy.deepcopy(raw))
+    truth = {n: np.asarray(c.true_pose, float) for n, c in rig.cameras.items()}
+    rec = Recorder(truth)
+    out = tmp / f"run{time.monotonic_ns()}.mcap"
+    t0 = time.perf_counter()
+    run_session(rig, out, progress=lambda line: None, observer=rec)
+    out.unlink(missing_ok=True)
+    return np.array(rec.rows), time.perf_counter() - t0
+
+
+def first_reaching(rows: np.ndarray, mm: float, deg: float) -> float:
+    hit = np.flatnonzero((rows[:, 0] <= mm * (1 + 1e-9)) & (rows[:, 1] <= deg * (1 + 1e-9)))
+    return float(hit[0] + 1) if len(hit) else np.inf
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--layouts", nargs="+", default=["example", "high", "side"])
+    ap.add_argument("--groups", type=int, default=5)
+    ap.add_argument("--moves", type=int, default=10)
+    ap.add_argument("--candidates", type=int, default=40)
+    ap.add_argument("--tmp", default="/tmp/bench_planner")
+    args = ap.parse_args()
+    tmp = Path(args.tmp)
+    tmp.mkdir(parents=True, exist_ok=True)
+    timing: list[tuple[float, int]] = []
+    inner = info_planner.choose_moves
+
+    def timed(design, W, candidates, n, arm, *a, **kw):
+        t0 = time.perf_counter()
+        plan = inner(design, W, candidates, n, arm, *a, **kw)
+        timing.append((time.perf_counter() - t0, max(len(plan.targets), 1)))
+        return plan
+
+    info_planner.choose_moves = timed
+    summary = []
+    for name in args.layouts:
+        for seed in args.seeds:
+            res = {}
+            for strategy in ("geometric", "information"):
+                rows, wall = run(layout(name, seed, strategy, args.groups, args.moves, args.candidates), tmp)
+                res[strategy] = rows
+                print(f"{name} seed {seed} {strategy:11s} ({wall:.0f} s): " + "  ".join(
+                    f"g{g + 1} {r[0]:.3f}mm/{r[1]:.4f}deg err {r[2]:.3f}mm/{r[3]:.4f}deg" for g, r in enumerate(rows)),
+                    flush=True)
+            geo, inf = res["geometric"], res["information"]
+            need = first_reaching(inf, geo[-1, 0], geo[-1, 1])
+            ratio = (inf[-1, 0] / geo[-1, 0], inf[-1, 1] / geo[-1, 1], inf[-1, 2] / geo[-1, 2], inf[-1, 3] / geo[-1, 3])
+            summary.append((name, seed, need, *ratio, geo[-1], inf[-1]))
+            print(f"  -> information reaches the geometric {args.groups}-placement 1-sigma after {need:g} placements "
+                  f"({need / args.groups:.2f} of them); final ratios info/geo: 1-sigma {ratio[0]:.2f} mm, "
+                  f"{ratio[1]:.2f} deg; true error {ratio[2]:.2f} mm, {ratio[3]:.2f} deg", flush=True)
+    print("\nsummary (information / geometric)")
+    print(f"{'layout':8s} {'seed':>4s} {'placements':>10s} {'sig mm':>7s} {'sig deg':>7s} {'err mm':>7s} {'err deg':>7s}")
+    for name, seed, need, a, b, c, d, _, _ in summary:
+        print(f"{name:8s} {seed:4d} {need / args.groups:10.2f} {a:7.2f} {b:7.2f} {c:7.2f} {d:7.2f}")
+    arr = np.array([s[2:7] for s in summary], dtype=float)
+    g = np.exp(np.mean(np.log(arr[:, 1:]), axis=0))
+    geo_err = np.sqrt(np.mean([s[7][2:] ** 2 for s in summary], axis=0))
+    inf_err = np.sqrt(np.mean([s[8][2:] ** 2 for s in summary], axis=0))
+    print(f"{'all':8s} {len(summary):4d} {np.max(arr[:, 0]) / args.groups:10.2f} {g[0]:7.2f} {g[1]:7.2f} "
+          f"{inf_err[0] / geo_err[0]:7.2f} {inf_err[1] / geo_err[1]:7.2f}   (placements: the worst run; "
+          "1-sigma: geometric mean of ratios; error: ratio of RMS over runs)")
+    if timing:
+        per = np.array([t / n for t, n in timing])
+        print(f"information planner: {1e3 * np.median(per):.0f} ms per decision (median over {len(per)} plans, "
+              f"{args.candidates} candidates; max {1e3 * per.max():.0f} ms)")
+
+
+if __name__ == "__main__":
+    main()
