@@ -135,7 +135,8 @@ def main() -> None:
                   f"({need / args.groups:.2f} of them); final ratios info/geo: 1-sigma {ratio[0]:.2f} mm, "
                   f"{ratio[1]:.2f} deg; true error {ratio[2]:.2f} mm, {ratio[3]:.2f} deg", flush=True)
     print("\nsummary (information / geometric)")
-    print(f"{'layout':8s} {'seed':>4s} {'placements':>10s} {'sig mm':>7s} {'sig deg':>7s} {'err mm':>7s} {'err deg':>7s}")
+    print(f"{'layout':8s} {'seed':>4s} {'placements':>10s} " + " ".join(
+        f"{h:>7s}" for h in ("sig mm", "sig deg", "err mm", "err deg")))
     for name, seed, need, a, b, c, d, _, _ in summary:
         print(f"{name:8s} {seed:4d} {need / args.groups:10.2f} {a:7.2f} {b:7.2f} {c:7.2f} {d:7.2f}")
     arr = np.array([s[2:7] for s in summary], dtype=float)

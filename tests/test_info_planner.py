@@ -1,0 +1,180 @@
+"""The information planner: its information model (calibrate/design.py), its choices
+(acquire/info_planner.py) and the session with ``plan.strategy: information``."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+from hybrid_handeye import transforms as tf
+from hybrid_handeye.acquire.info_planner import choose_moves
+from hybrid_handeye.acquire.planner import BoardView, PlanSettings, plan_group, rotate_about_point
+from hybrid_handeye.acquire.progress import estimate, target_reached
+from hybrid_handeye.acquire.session import Session
+from hybrid_handeye.calibrate.board import object_points
+from hybrid_handeye.calibrate.design import CameraModel, Design, arm_jacobian, pose_information
+from hybrid_handeye.calibrate.synthetic import look_at
+from hybrid_handeye.drivers.sim.example import example_rig
+from hybrid_handeye.recordings.reader import open_recording
+from hybrid_handeye.recordings.rig import BoardSpec, parse_rig
+
+BOARD = BoardSpec(type="charuco", squares=(7, 5), square_length_m=0.04, marker_length_m=0.03,
+                  dictionary="DICT_5X5_100")
+POINTS = object_points(BOARD)[1]
+CAM = CameraModel(np.array([[910.0, 0, 640], [0, 910.0, 360], [0, 0, 1]]), (1280, 720))
+
+
+def _scene():
+    """A wrist camera 0.45 m above a board on the table, a fixed camera looking at it."""
+    X = tf.make_T(tf.exp_so3(np.array([0.0, 0.0, np.pi / 2])), [0.002, -0.075, 0.035])
+    W = tf.make_T(tf.exp_so3(np.array([np.pi, 0.0, 0.0])), [0.4, -0.1, 0.0])
+    centre = tf.transform_points(W, BOARD.centre()[None])[0]
+    T_cam = look_at(centre + [0, 0, 0.45], centre, up=(1, 0, 0))
+    Y = look_at(centre + [-0.5, 0.5, 0.6], centre)
+    view = BoardView(tf.inv_T(T_cam) @ W, BOARD.size_m, POINTS, CAM.K, CAM.size)
+    return X, Y, W, T_cam @ tf.inv_T(X), view, centre
+
+
+def _tangent(T, T0):
+    """``[dphi, dt]`` of ``T`` against ``T0`` (R = exp(dphi) R0, t = t0 + dt)."""
+    return np.r_[tf.log_so3(T[:3, :3] @ T0[:3, :3].T), T[:3, 3] - T0[:3, 3]]
+
+
+def test_pose_information_is_the_pixels_gauss_newton_information():
+    X, Y, W, T_home, view, _ = _scene()
+    T0 = view.T_cam_board
+    info = pose_information(T0, POINTS, CAM, 0.5)
+
+    def uv(T):
+        P = tf.transform_points(T, POINTS)
+        return (P[:, :2] / P[:, 2:] @ CAM.K[:2, :2].T + CAM.K[:2, 2]).ravel()
+
+    J = np.zeros((2 * len(POINTS), 6))
+    h = 1e-7
+    for k in range(6):
+        e = np.zeros(6)
+        e[k] = h
+        Tp = tf.make_T(tf.exp_so3(e[:3]) @ T0[:3, :3], T0[:3, 3] + e[3:])
+        Tm = tf.make_T(tf.exp_so3(-e[:3]) @ T0[:3, :3], T0[:3, 3] - e[3:])
+        J[:, k] = (uv(Tp) - uv(Tm)) / (2 * h)
+    np.testing.assert_allclose(info, J.T @ J / 0.25, rtol=1e-5, atol=1e-6 * np.abs(info).max())
+    # a board outside the image gives nothing
+    assert not pose_information(tf.make_T(t=[5.0, 0, 0.5]) @ T0, POINTS, CAM, 0.5).any()
+
+
+def test_arm_jacobian_is_the_wrist_pose_change_per_tool_frame_arm_error():
+    X, Y, W, A, view, _ = _scene()
+    B0 = tf.inv_T(X) @ tf.inv_T(A) @ W
+    M = arm_jacobian(X, B0)
+    h = 1e-7
+    for k in range(6):
+        u = np.zeros(6)
+        u[k] = h
+        A_true = A @ tf.make_T(tf.exp_so3(u[3:]), u[:3])  # t + R v, R exp(w)
+        np.testing.assert_allclose(_tangent(tf.inv_T(X) @ tf.inv_T(A_true) @ W, B0) / h, M[:, k], atol=1e-5)
+
+
+def test_more_moves_never_raise_the_expected_sigma():
+    X, Y, W, T_home, view, _ = _scene()
+    d = Design(X, Y, POINTS, CAM, CAM)
+    pool = plan_group(T_home, X, view, PlanSettings(), lambda T: None, rng=0, n=20).targets
+    plan = choose_moves(d, W, pool, 10, None)
+    scores = [s.score(10.0) for s in plan.predicted[2:]]
+    assert len(plan.targets) == 10 and all(b <= a * (1 + 1e-9) for a, b in zip(scores, scores[1:], strict=False))
+    # a second board pose shrinks the fixed camera's 1-sigma, which one board pose leaves to one view
+    before = d.sigma()
+    W2 = tf.make_T(tf.exp_so3(np.array([0.3, 0.0, 0.0])), [0.05, 0.0, 0.0]) @ W
+    choose_moves(d, W2, pool, 5, None)
+    assert d.sigma().t_Y_mm < 0.9 * before.t_Y_mm
+
+
+def test_after_rotations_about_one_axis_the_next_move_turns_about_the_missing_direction():
+    """The first group turned the wrist camera only about its optical axis: the next move the
+    planner picks among turns about x, y and z of the camera turns about a direction across it."""
+    X, Y, W, T_home, view, centre = _scene()
+    R_cam = (T_home @ X)[:3, :3]
+    z = R_cam[:, 2]
+    d = Design(X, Y, POINTS, CAM, CAM)
+    first = [rotate_about_point(T_home, z, np.radians(a), centre) for a in (-30, -15, 0, 15, 30)]
+    for T in first:
+        d.add(T, W)
+    W2 = tf.make_T(tf.exp_so3(np.array([0.0, 0.2, 0.0])), [0.0, 0.05, 0.0]) @ W  # the next board pose
+    axes = {"x": R_cam[:, 0], "y": R_cam[:, 1], "z": z}
+    cands, names = [], []
+    for name, ang in (("z", -25), ("z", -12), ("x", 20), ("z", 12), ("y", -20), ("z", 25)):
+        cands.append(rotate_about_point(T_home, axes[name], np.radians(ang), centre))
+        names.append(name)
+    home2 = [rotate_about_point(T_home, z, np.radians(a), centre) for a in (0, 25)]
+    for T in home2:  # the new board pose seen from two turns about the same axis again
+        d.add(T, W2)
+    plan = choose_moves(d, W2, cands, 1, None)
+    chosen = names[next(i for i, T in enumerate(cands) if np.allclose(T, plan.targets[0]))]
+    assert chosen in ("x", "y")
+
+
+def test_the_planner_only_proposes_candidates_that_passed_the_checks():
+    X, Y, W, T_home, view, _ = _scene()
+    refused = []
+
+    def admissible(T):  # an envelope: nothing more than 0.05 m off the home pose in base x
+        if abs(T[0, 3] - T_home[0, 3]) > 0.05:
+            refused.append(T)
+            return "outside motion.workspace_box_m"
+        return None
+
+    pool = plan_group(T_home, X, view, PlanSettings(), admissible, rng=1, n=30).targets
+    plan = choose_moves(Design(X, Y, POINTS, CAM, CAM), W, pool, 10, None)
+    assert refused and plan.targets
+    for T in plan.targets:
+        assert admissible(T) is None and any(np.allclose(T, P) for P in pool)
+
+
+def test_min_gain_ends_a_group_early_but_not_before_three_moves():
+    X, Y, W, T_home, view, _ = _scene()
+    pool = plan_group(T_home, X, view, PlanSettings(), lambda T: None, rng=2, n=30).targets
+    d = Design(X, Y, POINTS, CAM, CAM)
+    choose_moves(d, W, pool, 10, None)
+    W2 = tf.make_T(tf.exp_so3(np.array([0.25, 0.0, 0.0])), [0.03, 0.0, 0.0]) @ W
+    plan = choose_moves(d, W2, pool, 10, None, min_gain=0.5)
+    assert 3 <= len(plan.targets) < 10 and "group ended" in plan.notes[-1]
+
+
+def _rig(**plan):
+    raw = example_rig(640, 480)
+    raw["robot"] = {"driver": "sim", "sim": {"time_scale": 500, "clock": "virtual"}}
+    raw["capture"] = {"settle_s": 0.0}
+    raw["plan"] = dict(plan)
+    return raw
+
+
+def test_information_session_moves_only_inside_the_envelope(tmp_path):
+    raw = _rig(groups=2, moves_per_group=5, strategy="information", candidates=15)
+    raw["motion"] = {"max_distance_from_start_m": 0.25, "max_rotation_from_start_deg": 40}
+    lines = []
+    session = Session(parse_rig(copy.deepcopy(raw)), tmp_path / "info.mcap", progress=lines.append)
+    summary = session.run()
+    assert summary.groups_completed == 2, lines
+    assert any("information plan" in ln for ln in lines)
+    rec = open_recording(tmp_path / "info.mcap")
+    T0 = np.asarray(rec.meta.extra["T_base_tcp_start"], float)
+    T0 = tf.T_from_pose6(T0)
+    for s in rec.samples(load_images=False):
+        assert np.linalg.norm(s.T_base_tcp[:3, 3] - T0[:3, 3]) <= 0.25 + 2e-3
+        assert np.degrees(tf.rotation_angle(s.T_base_tcp[:3, :3] @ T0[:3, :3].T)) <= 40 + 0.5
+
+
+@pytest.mark.parametrize("strategy", ["geometric", "information"])
+def test_target_stops_at_the_move_that_reaches_it(tmp_path, strategy):
+    raw = _rig(groups=4, moves_per_group=6, strategy=strategy, candidates=12)
+    target = 1.2  # mm: reached inside the second group on this rig (the arm's share is ~0.7 mm)
+    session = Session(parse_rig(raw), tmp_path / "t.mcap", progress=lambda line: None, target_sigma_mm=target)
+    summary = session.run()
+    assert summary.stopped_early
+    rec = open_recording(tmp_path / "t.mcap")
+    samples = rec.samples(load_images=False)
+    reached = [target_reached([estimate(samples[:k], "wrist", "fixed", robot=rec.meta.robot)], target, None)
+               for k in range(1, len(samples) + 1)]
+    first = reached.index(True) + 1
+    assert len(samples) - first in (0, 1)  # stopped within one move of reaching it
+    assert len(samples) < 4 * 6
