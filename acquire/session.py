@@ -110,6 +110,8 @@ class Session:
                                "board would be held by the arm). Add a camera with 'mount: wrist' to the simulated "
                                "rig, or run --freedrive on the real rig.")
         self.samples: list[Sample] = []  # everything recorded (before and in this run), images dropped
+        self.validation: list[Sample] = []  # validation moves: recorded, never solved with
+        self.last_home: tuple | None = None  # (group, T_home, home capture) of the last automatic group
         self.summary = SessionSummary(path=self.resume or self.out_path, groups_planned=self.n_groups)
         for name, cam in rig.cameras.items():
             if cam.true_pose is not None and cam.driver == "sim":  # also on an emulated UR
@@ -289,7 +291,18 @@ class Session:
                     self.event("note", None, "target uncertainty reached",
                                 {"target_sigma_mm": self.target_sigma_mm, "target_sigma_deg": self.target_sigma_deg})
                     break
+            if self.plan_settings.validation_moves and self.last_home is not None:
+                self._validate()
             self.summary.path = self.writer.path
+
+    def _validate(self) -> None:
+        from hybrid_handeye.acquire.validation_moves import validation_lines, validation_moves
+
+        gid, T_home, home = self.last_home
+        self.progress(f"validation: {self.plan_settings.validation_moves} fresh moves the solve will not use")
+        if validation_moves(self, gid, T_home, home):
+            for line in validation_lines(self):
+                self.progress(line)
 
     def event(self, kind: str, group: int | None, message: str, data: dict | None = None) -> None:
         self.summary.events[kind] = self.summary.events.get(kind, 0) + 1
@@ -378,6 +391,7 @@ class Session:
             got = freedrive_group(self, gid, pos, self._simulated_hand(gid, T_home, home))
         else:
             got = self._auto_group(gid, pos, T_home, home)
+            self.last_home = (gid, T_home, home)
         complete = got >= self.group_moves or self.target_reached
         told = f"{got} of {self.group_moves} moves" + ("" if complete else " (incomplete)")
         self.writer.write_event(Event("group_end", time.time_ns(), group=gid, message=told,

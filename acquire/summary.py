@@ -26,6 +26,7 @@ class SessionSummary:
     resumed: bool = False
     target_sigma_mm: float | None = None
     target_sigma_deg: float | None = None
+    validation: object | None = None  # calibrate.validation.Validation of the validation moves
     groups_in_file: set[int] = field(default_factory=set)  # every group holding a sample (complete or not)
 
     def groups_text(self) -> str:

@@ -42,6 +42,7 @@ class LoadOptions:
     use_recorded_detections: bool = False
     use_rejected_views: bool = False
     min_corners: int = 4  # PnP needs four corners
+    use_validation_samples: bool = False  # a session's validation moves (never solved with unless asked)
     bag: BagOptions = field(default_factory=BagOptions)  # how a ROS 2 bag is read (calibrate.bag_dataset)
 
 
@@ -255,8 +256,10 @@ def load_recording(path: str | Path, options: LoadOptions | None = None, progres
     opts = options or LoadOptions()
     path = Path(path)
     with open_recording(path) as r:
+        held = set() if opts.use_validation_samples else validation_samples(r.events())
+        samples = (s for s in r.iter_samples(load_images=not opts.use_recorded_detections) if s.index not in held)
         try:
-            ds = dataset_from_session(r.meta, r.iter_samples(load_images=not opts.use_recorded_detections),
+            ds = dataset_from_session(r.meta, samples,
                                       str(path), opts, image_loader=_mcap_image_loader(r), progress=progress)
         except NoSamplesError:
             if r.complete and not r.damaged:
@@ -271,6 +274,16 @@ def load_recording(path: str | Path, options: LoadOptions | None = None, progres
         # a recording cut off mid-way reads as its committed prefix; the reader says so
         ds.warnings = [f"{path}: {w}" for w in r.warnings] + ds.warnings
     return ds
+
+
+def validation_samples(events) -> set[int]:
+    """The sample numbers a session's validation moves took (``note`` events with
+    ``validation_samples``, acquire/validation_moves.py): views the solve must not use."""
+    out: set[int] = set()
+    for e in events:
+        if e.kind == "note" and isinstance(e.data, dict):
+            out.update(int(i) for i in e.data.get("validation_samples") or [])
+    return out
 
 
 def _mcap_image_loader(rec) -> Callable:

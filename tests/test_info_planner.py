@@ -178,3 +178,29 @@ def test_target_stops_at_the_move_that_reaches_it(tmp_path, strategy):
     first = reached.index(True) + 1
     assert len(samples) - first in (0, 1)  # stopped within one move of reaching it
     assert len(samples) < 4 * 6
+
+
+def test_validation_moves_are_recorded_but_never_solved_with(tmp_path):
+    from hybrid_handeye.calibrate.dataset import LoadOptions, load_recording
+
+    raw = _rig(groups=2, moves_per_group=4, validation_moves=2, candidates=12)
+    lines = []
+    session = Session(parse_rig(raw), tmp_path / "v.mcap", progress=lines.append)
+    summary = session.run()
+    rec = open_recording(tmp_path / "v.mcap")
+    samples = rec.samples(load_images=False)
+    held = [i for e in rec.events() if e.kind == "note" for i in (e.data or {}).get("validation_samples", [])]
+    assert len(held) == 2 and len(samples) == 8 + 2
+    assert summary.estimates[0].samples == 8  # the live estimate never saw them
+    # the offline solve's input leaves them out unless asked for them
+    ds = load_recording(tmp_path / "v.mcap", LoadOptions(use_recorded_detections=True))
+    assert set(ds.samples) == {s.index for s in samples} - set(held)
+    ds_all = load_recording(tmp_path / "v.mcap", LoadOptions(use_recorded_detections=True,
+                                                               use_validation_samples=True))
+    assert set(held) <= set(ds_all.samples)
+    # their views are predicted from the training samples' result: to a few pixels, as the 1-sigma says
+    val = summary.validation
+    assert set(val.held_out) == set(held) and not set(val.held_out) & set(val.training)
+    for c in val.cameras.values():
+        assert c.views == 2 and 0 < c.rms_px < 5 and c.ratio is not None and 0.2 < c.ratio < 5
+    assert any(ln.startswith("validation on 2 fresh moves") for ln in lines)
