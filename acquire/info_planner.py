@@ -7,8 +7,10 @@ every geometric move does; the session's motion gate checks each again when it m
 the expected 1-sigma of X and Y (:mod:`calibrate.design`: the image-level model's information at
 the current estimate, the arm's reading noise and its kinematic accuracy as the solve takes
 them) after adding the candidate to everything recorded so far and the moves already chosen;
-the number minimised is the worst of the cameras' translation 1-sigma (mm) and rotation 1-sigma
-(deg, counted as ``MM_PER_DEG`` mm per degree, or relative to the targets when both are given).
+the number minimised is ``(worst_mm / ref_mm)^2 + (worst_deg / ref_deg)^2`` over the cameras'
+translation and rotation 1-sigma, each against its target where the session has one, else
+against its value before the group (so each is shrunk by the same share; a translation held up
+by the arm's kinematic floor does not hide the rotation the moves can still shrink).
 Greedy: the best candidate first, then the best given it, and so on; the group ends early when
 the best next move shrinks the score by less than ``plan.min_gain`` of it (never before
 ``MIN_MOVES``).
@@ -31,7 +33,7 @@ from hybrid_handeye import transforms as tf
 if TYPE_CHECKING:
     from hybrid_handeye.acquire.session import Session
 
-MM_PER_DEG = 10.0  # a rotation 1-sigma of 0.1 deg weighs as 1 mm (its lever at 0.57 m)
+FALLBACK_REF = (1.0, 0.1)  # mm, deg: the references before X and Y are determined (the first group)
 MIN_MOVES = 3  # a group keeps at least this many moves (its board pose needs them)
 
 
@@ -105,10 +107,10 @@ def recorded_design(samples, wrist: str, fixed: str, X, Y, points, cameras: dict
 
 
 def choose_moves(design, W: np.ndarray, candidates: list[np.ndarray], n: int, arm: ArmSensitivity | None,
-                 min_gain: float = 0.0, mm_per_deg: float = MM_PER_DEG) -> InfoPlan:
+                 min_gain: float = 0.0, target: tuple[float | None, float | None] = (None, None)) -> InfoPlan:
     """Up to ``n`` of ``candidates`` (T_base_tcp, all in the group whose board pose is ``W``),
     greedily by the expected 1-sigma; ``design`` (a :class:`calibrate.design.Design`) is extended
-    with the chosen moves."""
+    with the chosen moves. ``target``: the session's (mm, deg) targets, the score's references."""
     j = design.group(W)
     terms = []
     for T in candidates:
@@ -116,13 +118,14 @@ def choose_moves(design, W: np.ndarray, candidates: list[np.ndarray], n: int, ar
         terms.append(None if arm is not None and L is None else design.terms(T, j, L))
     left = [i for i, t in enumerate(terms) if t is not None]
     before = design.sigma()
+    ref = _references(before, target)
     plan = InfoPlan(targets=[], predicted=[], before=before)
     if len(left) < len(candidates):
         plan.notes.append(f"{len(candidates) - len(left)} candidates dropped: the arm's table does not reach them")
-    current = None if before is None else before.score(mm_per_deg)
+    current = None if before is None else before.score(*ref)
     while left and len(plan.targets) < n:
         sig = [design.sigma_with(terms[i]) for i in left]
-        scores = [np.inf if s is None else s.score(mm_per_deg) for s in sig]
+        scores = [np.inf if s is None else s.score(*ref) for s in sig]
         k = int(np.argmin(scores))
         if np.isfinite(scores[k]) and current is not None and len(plan.targets) >= MIN_MOVES \
                 and current - scores[k] < min_gain * current:
@@ -136,6 +139,20 @@ def choose_moves(design, W: np.ndarray, candidates: list[np.ndarray], n: int, ar
         current = scores[k] if np.isfinite(scores[k]) else None
     return plan
 
+
+
+def _references(before, target) -> tuple[float, float]:
+    """The score's (mm, deg): the targets where given, else the 1-sigma before the group where
+    determined, else :data:`FALLBACK_REF`."""
+    from hybrid_handeye.calibrate.design import PRIOR_M, PRIOR_RAD
+
+    mm, deg = target
+    if before is not None:
+        if mm is None and before.worst_mm < PRIOR_M * 1e2:
+            mm = before.worst_mm
+        if deg is None and before.worst_deg < np.degrees(PRIOR_RAD) / 10:
+            deg = before.worst_deg
+    return (mm or FALLBACK_REF[0], deg or FALLBACK_REF[1])
 
 
 def session_plan(session: Session, gid: int, T_home: np.ndarray, home, need: int, round_: int) -> list[np.ndarray]:
@@ -162,7 +179,8 @@ def session_plan(session: Session, gid: int, T_home: np.ndarray, home, need: int
     design = recorded_design(session.samples, wrist, fixed, X, Y, points, cams, arm)
     W = Y @ home.sample.views[fixed].T_cam_board
     min_gain = ps.min_gain if round_ == 0 else 0.0  # replacements fill the group the plan asked for
-    plan = choose_moves(design, W, pool.targets, need, arm, min_gain)
+    plan = choose_moves(design, W, pool.targets, need, arm, min_gain,
+                        (session.target_sigma_mm, session.target_sigma_deg))
     if round_ == 0:
         session.group_moves = len(plan.targets) if len(plan.targets) < need and min_gain > 0 else session.n_moves
         last = plan.predicted[-1] if plan.predicted else None

@@ -74,15 +74,18 @@ class Sigma:
     def worst_deg(self) -> float:
         return max(self.rot_X_deg, self.rot_Y_deg)
 
-    def score(self, mm_per_deg: float) -> float:
-        """The one number a planner minimises: the worst of the translation 1-sigmas (mm) and the
-        rotation 1-sigmas (deg) counted as ``mm_per_deg`` mm per degree, over the quantities the
-        data determine (below a tenth of the weak prior, :data:`PRIOR_M` / :data:`PRIOR_RAD`);
-        when none is yet, the root sum of squares of all four (the first moves of a session)."""
-        vals = [self.t_X_mm, self.t_Y_mm, mm_per_deg * self.rot_X_deg, mm_per_deg * self.rot_Y_deg]
-        caps = [PRIOR_M * 1e2] * 2 + [mm_per_deg * np.degrees(PRIOR_RAD) / 10] * 2
-        known = [v for v, c in zip(vals, caps, strict=True) if v < c]
-        return max(known) if known else float(np.sqrt(np.sum(np.square(vals))))
+    def score(self, ref_mm: float, ref_deg: float) -> float:
+        """The one number a planner minimises: ``(worst_mm / ref_mm)^2 + (worst_deg / ref_deg)^2``,
+        the worst translation and rotation 1-sigma each against its reference (a target, or the
+        values before the moves being chosen), over the quantities the data determine (below a
+        tenth of the weak prior, :data:`PRIOR_M` / :data:`PRIOR_RAD`; the first moves of a
+        session: the sum over all four)."""
+        t = [v for v in (self.t_X_mm, self.t_Y_mm) if v < PRIOR_M * 1e2]
+        r = [v for v in (self.rot_X_deg, self.rot_Y_deg) if v < np.degrees(PRIOR_RAD) / 10]
+        if not t and not r:
+            return float((self.t_X_mm**2 + self.t_Y_mm**2) / ref_mm**2
+                         + (self.rot_X_deg**2 + self.rot_Y_deg**2) / ref_deg**2)
+        return float((max(t, default=0.0) / ref_mm) ** 2 + (max(r, default=0.0) / ref_deg) ** 2)
 
 
 def sigma_of(cov_xy: np.ndarray) -> Sigma:

@@ -80,7 +80,7 @@ def test_more_moves_never_raise_the_expected_sigma():
     d = Design(X, Y, POINTS, CAM, CAM)
     pool = plan_group(T_home, X, view, PlanSettings(), lambda T: None, rng=0, n=20).targets
     plan = choose_moves(d, W, pool, 10, None)
-    scores = [s.score(10.0) for s in plan.predicted[2:]]
+    scores = [s.score(1.0, 0.1) for s in plan.predicted[2:]]
     assert len(plan.targets) == 10 and all(b <= a * (1 + 1e-9) for a, b in zip(scores, scores[1:], strict=False))
     # a second board pose shrinks the fixed camera's 1-sigma, which one board pose leaves to one view
     before = d.sigma()
