@@ -102,11 +102,14 @@ class WatchingOperator(PromptOperator):
                            "Enter instead (session.watch_board: false in the rig file), then --resume.")
 
 
-def place_board(operator, group: int, n_groups: int, hint: str) -> None:
+def place_board(operator, group: int, n_groups: int, hint: str, suggestion: np.ndarray | None = None) -> None:
     """Ask ``operator`` to place the board for ``group``, with ``n_groups`` and ``hint`` where its
-    ``place_board`` takes them (the simulated operator takes the group only)."""
+    ``place_board`` takes them (the simulated operator takes the group only, and ``suggestion``, the
+    suggested T_base_board (acquire/placement.py), which it follows where its constraints allow)."""
     params = inspect.signature(operator.place_board).parameters
     if "hint" in params or any(p.kind == p.VAR_KEYWORD for p in params.values()):
         operator.place_board(group, n_groups, hint=hint)
+    elif "suggestion" in params and suggestion is not None:
+        operator.place_board(group, suggestion=suggestion)
     else:
         operator.place_board(group)

@@ -28,6 +28,8 @@ Rig file section ``plan:`` (all optional)::
       candidates: 40             # poses the information planner chooses each group's moves from
       min_gain: 0.0              # information: end a group early when one more move would shrink
                                  # the worst 1-sigma by less than this fraction (0: never)
+      suggest_board: false       # tell the operator where to put the board next (acquire/placement.py;
+                                 # the simulated operator follows it)
       validation_moves: 0        # moves after the last group that the solve does not use, their
                                  # views predicted from the result (acquire/validation_moves.py)
 """
@@ -77,6 +79,7 @@ class PlanSettings:
     candidates: int = setting(40, lo=1)
     min_gain: float = setting(0.0, lo=0, hi=1)
     validation_moves: int = setting(0, lo=0)
+    suggest_board: bool = False
 
     @classmethod
     def from_section(cls, section: dict | None, where: str = "rig file") -> PlanSettings:

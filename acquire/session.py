@@ -338,9 +338,10 @@ class Session:
     def _home_view(self, group: int, pos: int) -> Capture:
         """Board placement, then a capture at the home pose that every camera must accept (the
         wrist camera is first turned to the board when only the fixed cameras see it)."""
-        hint = ""
+        hint, suggested = "", self._suggest(group)
         for attempt in range(PLACEMENT_ATTEMPTS):
-            place_board(self.operator, group, self.n_groups, hint)
+            place_board(self.operator, group, self.n_groups, "; ".join(h for h in (suggested[1], hint) if h),
+                        suggested[0])
             cap = self.capture(group, -1)
             if not cap.complete and self.mode == "auto" and self.allowed and not self.dry_run \
                     and self._aim(group, cap):
@@ -353,6 +354,21 @@ class Session:
         raise SessionError(f"after {PLACEMENT_ATTEMPTS} placements the cameras still do not all see the board "
                            f"({hint}). Place it closer to the middle of every camera's view, check the lighting "
                            "and the rig file's board section, then --resume.")
+
+    def _suggest(self, group: int) -> tuple[np.ndarray | None, str]:
+        """``(T_base_board, text)`` of the suggested placement (acquire/placement.py), or (None, "")."""
+        if not self.plan_settings.suggest_board or self.dry_run or self.writer is None:
+            return None, ""
+        from hybrid_handeye.acquire.placement import suggest
+
+        sug = suggest(self, group, rng=self.plan_settings.seed * 7919 + group)
+        if sug is None:
+            return None, ""
+        self.progress(f"  suggested board pose: {sug.text} (expected 1-sigma after its group "
+                      f"{sug.expected.worst_mm:.2f} mm / {sug.expected.worst_deg:.3f} deg)")
+        self.event("note", group, f"suggested board pose: {sug.text}",
+                   {"T_base_board": sug.T_base_board.tolist()})
+        return sug.T_base_board, sug.text
 
     def _admissible(self, T: np.ndarray) -> str | None:
         why = self.limiter.violation(T)

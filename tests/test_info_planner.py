@@ -204,3 +204,20 @@ def test_validation_moves_are_recorded_but_never_solved_with(tmp_path):
     for c in val.cameras.values():
         assert c.views == 2 and 0 < c.rms_px < 5 and c.ratio is not None and 0.2 < c.ratio < 5
     assert any(ln.startswith("validation on 2 fresh moves") for ln in lines)
+
+
+def test_the_simulated_operator_puts_the_board_where_the_session_suggests(tmp_path):
+    raw = _rig(groups=2, moves_per_group=4, suggest_board=True, candidates=12)
+    lines = []
+    session = Session(parse_rig(raw), tmp_path / "s.mcap", progress=lines.append)
+    assert session.run().groups_completed == 2
+    rec = open_recording(tmp_path / "s.mcap")
+    notes = [e for e in rec.events() if e.kind == "note" and "T_base_board" in (e.data or {})]
+    assert len(notes) == 1 and "in the robot's base frame" in notes[0].message  # before the second placement
+    suggested = np.asarray(notes[0].data["T_base_board"], float)
+    Y = np.asarray(parse_rig(raw).cameras["fixed"].true_pose, float)
+    second = [s for s in rec.samples(load_images=False) if s.group == notes[0].group]
+    seen = Y @ second[0].views["fixed"].T_cam_board  # where the fixed camera saw the board
+    rot, trans = tf.pose_error(seen, suggested)
+    assert trans < 5e-3 and np.degrees(rot) < 1.0
+    assert any(ln.startswith("  suggested board pose: place the board") for ln in lines)

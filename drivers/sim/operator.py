@@ -77,9 +77,15 @@ class SimOperator:
         self.placements: dict[int, np.ndarray] = {}
 
     # ------------------------------------------------------------------ board
-    def place_board(self, group_index: int) -> np.ndarray:
-        """Move the board for group ``group_index``; returns T_base_board (also set in the world)."""
+    def place_board(self, group_index: int, suggestion: np.ndarray | None = None) -> np.ndarray:
+        """Move the board for group ``group_index``; returns T_base_board (also set in the world).
+        ``suggestion``: a T_base_board the session suggests, followed when it meets the operator's
+        constraints (the fixed cameras see it whole, the wrist camera can face it), else ignored."""
         g = int(group_index)
+        if g not in self.placements and suggestion is not None:
+            T = np.asarray(suggestion, dtype=float)
+            if self._fixed_problem(T) is None and self._wrist_problem(T, first=False) is None:
+                self.placements[g] = T.copy()
         if g not in self.placements:
             self.placements[g] = self._choose(g)
         self.world.set_board_pose(self.placements[g])
