@@ -7,10 +7,11 @@ every geometric move does; the session's motion gate checks each again when it m
 the expected 1-sigma of X and Y (:mod:`calibrate.design`: the image-level model's information at
 the current estimate, the arm's reading noise and its kinematic accuracy as the solve takes
 them) after adding the candidate to everything recorded so far and the moves already chosen;
-the number minimised is ``(worst_mm / ref_mm)^2 + (worst_deg / ref_deg)^2`` over the cameras'
-translation and rotation 1-sigma, each against its target where the session has one, else
-against its value before the group (so each is shrunk by the same share; a translation held up
-by the arm's kinematic floor does not hide the rotation the moves can still shrink).
+the number minimised is the worst of the cameras' translation 1-sigma and rotation 1-sigma, each
+over its target where the session has one, else over :data:`REFERENCE` (1 mm, 0.1 deg). (A
+variant that scored each against its value before the group, to shrink the rotation too while
+the translation sits on the arm's kinematic floor, measured worse on the benchmark's example
+cell: 0.84 mm against 0.71 mm after 5 x 10 moves, the rotation 1-sigma the same.)
 Greedy: the best candidate first, then the best given it, and so on; the group ends early when
 the best next move shrinks the score by less than ``plan.min_gain`` of it (never before
 ``MIN_MOVES``).
@@ -33,7 +34,7 @@ from hybrid_handeye import transforms as tf
 if TYPE_CHECKING:
     from hybrid_handeye.acquire.session import Session
 
-FALLBACK_REF = (1.0, 0.1)  # mm, deg: the references before X and Y are determined (the first group)
+REFERENCE = (1.0, 0.1)  # mm, deg: 0.1 deg of rotation 1-sigma weighs as 1 mm (its lever at 0.57 m)
 MIN_MOVES = 3  # a group keeps at least this many moves (its board pose needs them)
 
 
@@ -118,7 +119,7 @@ def choose_moves(design, W: np.ndarray, candidates: list[np.ndarray], n: int, ar
         terms.append(None if arm is not None and L is None else design.terms(T, j, L))
     left = [i for i, t in enumerate(terms) if t is not None]
     before = design.sigma()
-    ref = _references(before, target)
+    ref = _references(target)
     plan = InfoPlan(targets=[], predicted=[], before=before)
     if len(left) < len(candidates):
         plan.notes.append(f"{len(candidates) - len(left)} candidates dropped: the arm's table does not reach them")
@@ -141,18 +142,10 @@ def choose_moves(design, W: np.ndarray, candidates: list[np.ndarray], n: int, ar
 
 
 
-def _references(before, target) -> tuple[float, float]:
-    """The score's (mm, deg): the targets where given, else the 1-sigma before the group where
-    determined, else :data:`FALLBACK_REF`."""
-    from hybrid_handeye.calibrate.design import PRIOR_M, PRIOR_RAD
-
+def _references(target) -> tuple[float, float]:
+    """The score's (mm, deg): the session's targets, each where given, else :data:`REFERENCE`."""
     mm, deg = target
-    if before is not None:
-        if mm is None and before.worst_mm < PRIOR_M * 1e2:
-            mm = before.worst_mm
-        if deg is None and before.worst_deg < np.degrees(PRIOR_RAD) / 10:
-            deg = before.worst_deg
-    return (mm or FALLBACK_REF[0], deg or FALLBACK_REF[1])
+    return (mm or REFERENCE[0], deg or REFERENCE[1])
 
 
 def session_plan(session: Session, gid: int, T_home: np.ndarray, home, need: int, round_: int) -> list[np.ndarray]:

@@ -5,8 +5,10 @@ images, detection, PnP, the live estimate; the arm with its factory calibration 
 error on, the defaults), ``--groups`` board placements x ``--moves`` arm moves, once with
 ``plan.strategy: geometric`` and once with ``information``, on the same seed (the same arm error
 draw and the same simulated operator). Three layouts: the example cell; ``high``: the fixed camera
-higher and further back, looking down more steeply; ``side``: the fixed camera to the robot's
-other side and the wrist camera mounted further off the flange, tilted. After each placement the
+higher, looking down more steeply at the same work area; ``side``: the fixed camera looking at it
+from the side (the -x side of the base) and the wrist camera mounted further off the flange,
+tilted. A run the simulated operator or the session refuses (no board pose the cameras and
+the arm share) is reported and skipped. After each placement the
 live estimate (what the session shows: pose-level maximum likelihood with the arm's kinematic
 share in its 1-sigma) gives the worst of the cameras' translation and rotation 1-sigma and the
 worst true error against the simulated truth.
@@ -33,8 +35,10 @@ import numpy as np
 import yaml
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.acquire import info_planner
+from hybrid_handeye.acquire.errors import SessionError
 from hybrid_handeye.acquire.live.observer import SessionObserver
 from hybrid_handeye.acquire.session import run_session
+from hybrid_handeye.drivers.errors import DriverError
 from hybrid_handeye.recordings.rig import parse_rig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,10 +55,11 @@ def layout(name: str, seed: int, strategy: str, groups: int, moves: int, candida
     raw["robot"]["sim"].update(clock="virtual", seed=int(seed))
     raw["plan"] = dict(raw.get("plan") or {}, groups=groups, moves_per_group=moves, strategy=strategy,
                        candidates=candidates, seed=int(seed))
+    target = [-0.38, -0.10, 0.05]  # where the example's fixed camera looks (the work area)
     if name == "high":
-        raw["cameras"]["fixed"]["true_pose"] = _look([-0.55, 0.55, 0.95], [0.45, 0.05, 0.0])
+        raw["cameras"]["fixed"]["true_pose"] = _look([-0.45, 0.55, 0.85], target)
     elif name == "side":
-        raw["cameras"]["fixed"]["true_pose"] = _look([-0.3, -0.65, 0.6], [0.45, 0.05, 0.0])
+        raw["cameras"]["fixed"]["true_pose"] = _look([-0.85, -0.25, 0.6], target)
         T = np.asarray(raw["cameras"]["wrist"]["true_pose"], float)
         raw["cameras"]["wrist"]["true_pose"] = (T @ tf.make_T(tf.exp_so3(np.radians([8.0, -6.0, 0.0])),
                                                               [0.02, 0.01, 0.02])).tolist()
@@ -122,11 +127,17 @@ def main() -> None:
         for seed in args.seeds:
             res = {}
             for strategy in ("geometric", "information"):
-                rows, wall = run(layout(name, seed, strategy, args.groups, args.moves, args.candidates), tmp)
+                try:
+                    rows, wall = run(layout(name, seed, strategy, args.groups, args.moves, args.candidates), tmp)
+                except (SessionError, DriverError) as exc:
+                    print(f"{name} seed {seed} {strategy}: refused ({str(exc)[:200]})", flush=True)
+                    break
                 res[strategy] = rows
                 print(f"{name} seed {seed} {strategy:11s} ({wall:.0f} s): " + "  ".join(
                     f"g{g + 1} {r[0]:.3f}mm/{r[1]:.4f}deg err {r[2]:.3f}mm/{r[3]:.4f}deg" for g, r in enumerate(rows)),
                     flush=True)
+            if len(res) < 2 or len(res["geometric"]) < args.groups or len(res["information"]) < args.groups:
+                continue
             geo, inf = res["geometric"], res["information"]
             need = first_reaching(inf, geo[-1, 0], geo[-1, 1])
             ratio = (inf[-1, 0] / geo[-1, 0], inf[-1, 1] / geo[-1, 1], inf[-1, 2] / geo[-1, 2], inf[-1, 3] / geo[-1, 3])
@@ -139,6 +150,8 @@ def main() -> None:
         f"{h:>7s}" for h in ("sig mm", "sig deg", "err mm", "err deg")))
     for name, seed, need, a, b, c, d, _, _ in summary:
         print(f"{name:8s} {seed:4d} {need / args.groups:10.2f} {a:7.2f} {b:7.2f} {c:7.2f} {d:7.2f}")
+    if not summary:
+        return
     arr = np.array([s[2:7] for s in summary], dtype=float)
     g = np.exp(np.mean(np.log(arr[:, 1:]), axis=0))
     geo_err = np.sqrt(np.mean([s[7][2:] ** 2 for s in summary], axis=0))

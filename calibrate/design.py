@@ -75,17 +75,17 @@ class Sigma:
         return max(self.rot_X_deg, self.rot_Y_deg)
 
     def score(self, ref_mm: float, ref_deg: float) -> float:
-        """The one number a planner minimises: ``(worst_mm / ref_mm)^2 + (worst_deg / ref_deg)^2``,
-        the worst translation and rotation 1-sigma each against its reference (a target, or the
-        values before the moves being chosen), over the quantities the data determine (below a
-        tenth of the weak prior, :data:`PRIOR_M` / :data:`PRIOR_RAD`; the first moves of a
-        session: the sum over all four)."""
-        t = [v for v in (self.t_X_mm, self.t_Y_mm) if v < PRIOR_M * 1e2]
-        r = [v for v in (self.rot_X_deg, self.rot_Y_deg) if v < np.degrees(PRIOR_RAD) / 10]
+        """The one number a planner minimises: the worst of the translation 1-sigma over ``ref_mm``
+        and the rotation 1-sigma over ``ref_deg`` (targets, or a scale that weighs the two), over
+        the quantities the data determine (below a tenth of the weak prior, :data:`PRIOR_M` /
+        :data:`PRIOR_RAD`); when none is yet (the first moves of a session), the root sum of
+        squares of all four."""
+        t = [v / ref_mm for v in (self.t_X_mm, self.t_Y_mm) if v < PRIOR_M * 1e2]
+        r = [v / ref_deg for v in (self.rot_X_deg, self.rot_Y_deg) if v < np.degrees(PRIOR_RAD) / 10]
         if not t and not r:
-            return float((self.t_X_mm**2 + self.t_Y_mm**2) / ref_mm**2
-                         + (self.rot_X_deg**2 + self.rot_Y_deg**2) / ref_deg**2)
-        return float((max(t, default=0.0) / ref_mm) ** 2 + (max(r, default=0.0) / ref_deg) ** 2)
+            return float(np.sqrt((self.t_X_mm**2 + self.t_Y_mm**2) / ref_mm**2
+                                 + (self.rot_X_deg**2 + self.rot_Y_deg**2) / ref_deg**2))
+        return float(max(t + r))
 
 
 def sigma_of(cov_xy: np.ndarray) -> Sigma:
