@@ -174,6 +174,25 @@ def target_reached(estimates: list[PairEstimate], target_mm: float | None, targe
     return True
 
 
+def placements_left(estimates: list[PairEstimate], target_mm: float) -> int | None:
+    """How many more board placements the live estimate expects before every camera's translation
+    1-sigma reaches ``target_mm``: each camera's 1-sigma above the arm's share alone (which more
+    data do not shrink) taken to fall as one over the number of placements. None when a camera's
+    arm share alone is above the target (never reached) or there is no estimate."""
+    need = 0
+    for e in estimates:
+        if e.sigma_X is None or e.sigma_Y is None or not e.groups:
+            return None
+        for name, sig in ((e.wrist, e.sigma_X[1]), (e.fixed, e.sigma_Y[1])):
+            floor = e.arm_floor_mm.get(name, 0.0)
+            if floor >= target_mm:
+                return None
+            if sig > target_mm:
+                total = e.groups * (sig**2 - floor**2) / (target_mm**2 - floor**2)
+                need = max(need, int(np.ceil(total - 1e-9)) - e.groups)
+    return max(need, 0)
+
+
 # ---------------------------------------------------------------- lines -----------------------------------
 def group_title(gid: int, pos: int, n_groups: int) -> str:
     """``"group 3 of 5"``; a board pose taken again (an incomplete group before it) keeps its own

@@ -43,6 +43,7 @@ from hybrid_handeye.acquire.progress import (
     estimate_lines,
     group_title,
     move_line,
+    placements_left,
     plan_lines,
     target_reached,
 )
@@ -518,7 +519,14 @@ class Session:
             if e.problem is None and e.X is not None and e.groups >= 2:
                 self.X_guess[e.wrist] = e.X  # plan and aim with the measured mounts from now on
                 self.Y_guess[e.fixed] = e.Y
-        return target_reached(ests, self.target_sigma_mm, self.target_sigma_deg)
+        reached = target_reached(ests, self.target_sigma_mm, self.target_sigma_deg)
+        if self.target_sigma_mm is not None and not reached:
+            left = placements_left(ests, self.target_sigma_mm)
+            if left is not None:
+                n = max(left, 1)
+                self.progress(f"  expected: about {n} more board placement{'s' if n > 1 else ''} to reach "
+                              f"{self.target_sigma_mm:g} mm")
+        return reached
 
     def _target_after_move(self) -> bool:
         """With a target: True (and ``target_reached`` set) once the live estimate after this move reaches it."""

@@ -140,10 +140,12 @@ def main() -> None:
                 continue
             geo, inf = res["geometric"], res["information"]
             need = first_reaching(inf, geo[-1, 0], geo[-1, 1])
+            need_mm, need_deg = first_reaching(inf, geo[-1, 0], np.inf), first_reaching(inf, np.inf, geo[-1, 1])
             ratio = (inf[-1, 0] / geo[-1, 0], inf[-1, 1] / geo[-1, 1], inf[-1, 2] / geo[-1, 2], inf[-1, 3] / geo[-1, 3])
             summary.append((name, seed, need, *ratio, geo[-1], inf[-1]))
             print(f"  -> information reaches the geometric {args.groups}-placement 1-sigma after {need:g} placements "
-                  f"({need / args.groups:.2f} of them); final ratios info/geo: 1-sigma {ratio[0]:.2f} mm, "
+                  f"({need / args.groups:.2f} of them; translation alone {need_mm:g}, rotation alone {need_deg:g}); "
+                  f"final ratios info/geo: 1-sigma {ratio[0]:.2f} mm, "
                   f"{ratio[1]:.2f} deg; true error {ratio[2]:.2f} mm, {ratio[3]:.2f} deg", flush=True)
     print("\nsummary (information / geometric)")
     print(f"{'layout':8s} {'seed':>4s} {'placements':>10s} " + " ".join(

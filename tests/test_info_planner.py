@@ -221,3 +221,14 @@ def test_the_simulated_operator_puts_the_board_where_the_session_suggests(tmp_pa
     rot, trans = tf.pose_error(seen, suggested)
     assert trans < 5e-3 and np.degrees(rot) < 1.0
     assert any(ln.startswith("  suggested board pose: place the board") for ln in lines)
+
+
+def test_placements_left_counts_down_to_the_target_above_the_arm_floor():
+    from hybrid_handeye.acquire.progress import PairEstimate, placements_left
+
+    e = PairEstimate("wrist", "fixed", 20, 2, sigma_X=(0.05, 0.4), sigma_Y=(0.05, 1.0),
+                     arm_floor_mm={"wrist": 0.2, "fixed": 0.6})
+    # fixed: statistical part 0.8 mm after 2 placements; (0.8^2 * 2) / (0.8^2 - 0.6^2) = 4.57 -> 5 in all
+    assert placements_left([e], 0.8) == 3
+    assert placements_left([e], 1.0) == 0
+    assert placements_left([e], 0.5) is None  # below the arm's share alone: never reached
