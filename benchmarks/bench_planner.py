@@ -17,7 +17,9 @@ Printed per layout and seed: the worst 1-sigma (mm / deg) and worst true error (
 every placement for both strategies; the placements the information plan needs to reach the
 geometric plan's final 1-sigma (translation and rotation both; target <= 2/3 of ``--groups``);
 the final ratios information / geometric of the worst 1-sigma and the true error (target <= 0.75);
-the information planner's time per decision (one greedy pick among the candidates). The
+the information planner's time per decision (one greedy pick among the candidates); the
+information run's 3 validation moves (plan.validation_moves): their corners' RMS prediction
+error against what the 1-sigma predicts (target ratio 0.5-2). The
 summary rows give the same over all seeds (ratios: geometric mean; errors: RMS over seeds).
 
     .venv/bin/python benchmarks/bench_planner.py [--seeds 0 1] [--layouts example high side]
@@ -54,7 +56,7 @@ def layout(name: str, seed: int, strategy: str, groups: int, moves: int, candida
     raw = yaml.safe_load((ROOT / "examples" / "sim_rig.yaml").read_text())
     raw["robot"]["sim"].update(clock="virtual", seed=int(seed))
     raw["plan"] = dict(raw.get("plan") or {}, groups=groups, moves_per_group=moves, strategy=strategy,
-                       candidates=candidates, seed=int(seed))
+                       candidates=candidates, seed=int(seed), validation_moves=3 if strategy == "information" else 0)
     target = [-0.38, -0.10, 0.05]  # where the example's fixed camera looks (the work area)
     if name == "high":
         raw["cameras"]["fixed"]["true_pose"] = _look([-0.45, 0.55, 0.85], target)
@@ -85,15 +87,15 @@ class Recorder(SessionObserver):
         self.rows.append((s_mm, s_deg, e_mm, e_deg))
 
 
-def run(raw: dict, tmp: Path) -> tuple[np.ndarray, float]:
+def run(raw: dict, tmp: Path) -> tuple[np.ndarray, float, object]:
     rig = parse_rig(copy.deepcopy(raw))
     truth = {n: np.asarray(c.true_pose, float) for n, c in rig.cameras.items()}
     rec = Recorder(truth)
     out = tmp / f"run{time.monotonic_ns()}.mcap"
     t0 = time.perf_counter()
-    run_session(rig, out, progress=lambda line: None, observer=rec)
+    summary = run_session(rig, out, progress=lambda line: None, observer=rec)
     out.unlink(missing_ok=True)
-    return np.array(rec.rows), time.perf_counter() - t0
+    return np.array(rec.rows), time.perf_counter() - t0, summary.validation
 
 
 def first_reaching(rows: np.ndarray, mm: float, deg: float) -> float:
@@ -128,7 +130,8 @@ def main() -> None:
             res = {}
             for strategy in ("geometric", "information"):
                 try:
-                    rows, wall = run(layout(name, seed, strategy, args.groups, args.moves, args.candidates), tmp)
+                    rows, wall, val = run(layout(name, seed, strategy, args.groups, args.moves, args.candidates),
+                                          tmp)
                 except (SessionError, DriverError) as exc:
                     print(f"{name} seed {seed} {strategy}: refused ({str(exc)[:200]})", flush=True)
                     break
@@ -136,6 +139,11 @@ def main() -> None:
                 print(f"{name} seed {seed} {strategy:11s} ({wall:.0f} s): " + "  ".join(
                     f"g{g + 1} {r[0]:.3f}mm/{r[1]:.4f}deg err {r[2]:.3f}mm/{r[3]:.4f}deg" for g, r in enumerate(rows)),
                     flush=True)
+                if val is not None:
+                    print("  validation moves (3, not solved with): " + "; ".join(
+                        f"{c.camera} {c.rms_px:.2f} px / {c.rms_mm:.2f} mm, the 1-sigma predicts "
+                        f"{c.predicted_rms_px or float('nan'):.2f} px (ratio {c.ratio or float('nan'):.2f})"
+                        for c in val.cameras.values()), flush=True)
             if len(res) < 2 or len(res["geometric"]) < args.groups or len(res["information"]) < args.groups:
                 continue
             geo, inf = res["geometric"], res["information"]
