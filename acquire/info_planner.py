@@ -128,7 +128,7 @@ def choose_moves(design, W: np.ndarray, candidates: list[np.ndarray], n: int, ar
         sig = [design.sigma_with(terms[i]) for i in left]
         scores = [np.inf if s is None else s.score(*ref) for s in sig]
         k = int(np.argmin(scores))
-        if np.isfinite(scores[k]) and current is not None and len(plan.targets) >= MIN_MOVES \
+        if min_gain > 0 and np.isfinite(scores[k]) and current is not None and len(plan.targets) >= MIN_MOVES \
                 and current - scores[k] < min_gain * current:
             plan.notes.append(f"group ended after {len(plan.targets)} moves: one more would shrink the 1-sigma by "
                               f"{100 * (current - scores[k]) / current:.1f}% (< plan.min_gain {100 * min_gain:g}%)")

@@ -138,6 +138,9 @@ def test_min_gain_ends_a_group_early_but_not_before_three_moves():
     W2 = tf.make_T(tf.exp_so3(np.array([0.25, 0.0, 0.0])), [0.03, 0.0, 0.0]) @ W
     plan = choose_moves(d, W2, pool, 10, None, min_gain=0.5)
     assert 3 <= len(plan.targets) < 10 and "group ended" in plan.notes[-1]
+    # without min_gain a group always gets its moves
+    W3 = tf.make_T(tf.exp_so3(np.array([0.0, 0.25, 0.0])), [0.0, 0.03, 0.0]) @ W
+    assert len(choose_moves(d, W3, pool, 10, None).targets) == 10
 
 
 def _rig(**plan):
