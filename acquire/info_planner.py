@@ -16,10 +16,11 @@ Greedy: the best candidate first, then the best given it, and so on; the group e
 the best next move shrinks the score by less than ``plan.min_gain`` of it (never before
 ``MIN_MOVES``).
 
-Cost per decision: one (12 + 6G)-square eigen-decomposition per candidate (G board poses so
-far) plus a 4x4 pose chain and a PnP information on the board's corners: about 1 ms per
-candidate, so a group of 10 moves from 40 candidates is ~0.4 s (measured in
-benchmarks/bench_planner.py).
+Cost per decision: per candidate, once per group, its joints (the table's inverse kinematics)
+for the kinematic sensitivity and its PnP information; then per pick one (12 + 6G)-square
+eigen-decomposition per candidate left (G board poses so far). benchmarks/bench_planner.py
+measured a median of 0.9 s per chosen move (max 3.8 s) for 40 candidates on the loaded 2-core
+test machine, most of it the inverse kinematics.
 """
 
 from __future__ import annotations
