@@ -19,8 +19,8 @@ the best next move shrinks the score by less than ``plan.min_gain`` of it (never
 Cost per decision: per candidate, once per group, its joints (the table's inverse kinematics)
 for the kinematic sensitivity and its PnP information; then per pick one (12 + 6G)-square
 eigen-decomposition per candidate left (G board poses so far). benchmarks/bench_planner.py
-measured a median of 0.9 s per chosen move (max 3.8 s) for 40 candidates on the loaded 2-core
-test machine, most of it the inverse kinematics.
+measured a median of 0.1-0.9 s per chosen move (max 3.8 s) for 40 candidates on the loaded 2-core
+test machine (by its load), most of it the inverse kinematics.
 """
 
 from __future__ import annotations
