@@ -158,6 +158,41 @@ def _with_arm(est: PairEstimate, data, sol, joints, robot, accuracy):
     return with_arm_share(sol, share)
 
 
+def target_reached(estimates: list[PairEstimate], target_mm: float | None, target_deg: float | None) -> bool:
+    """Every camera pair's worst translation 1-sigma at most ``target_mm`` and rotation 1-sigma at
+    most ``target_deg`` (None: not asked for; both None: never reached). One board pose leaves Y
+    resting on a single view of the board: never before two."""
+    if not estimates or (target_mm is None and target_deg is None):
+        return False
+    for e in estimates:
+        if e.groups < 2 or e.sigma_X is None or e.sigma_Y is None:
+            return False
+        if target_mm is not None and max(e.sigma_X[1], e.sigma_Y[1]) > target_mm:
+            return False
+        if target_deg is not None and max(e.sigma_X[0], e.sigma_Y[0]) > target_deg:
+            return False
+    return True
+
+
+def placements_left(estimates: list[PairEstimate], target_mm: float) -> int | None:
+    """How many more board placements the live estimate expects before every camera's translation
+    1-sigma reaches ``target_mm``: each camera's 1-sigma above the arm's share alone (which more
+    data do not shrink) taken to fall as one over the number of placements. None when a camera's
+    arm share alone is above the target (never reached) or there is no estimate."""
+    need = 0
+    for e in estimates:
+        if e.sigma_X is None or e.sigma_Y is None or not e.groups:
+            return None
+        for name, sig in ((e.wrist, e.sigma_X[1]), (e.fixed, e.sigma_Y[1])):
+            floor = e.arm_floor_mm.get(name, 0.0)
+            if floor >= target_mm:
+                return None
+            if sig > target_mm:
+                total = e.groups * (sig**2 - floor**2) / (target_mm**2 - floor**2)
+                need = max(need, int(np.ceil(total - 1e-9)) - e.groups)
+    return max(need, 0)
+
+
 # ---------------------------------------------------------------- lines -----------------------------------
 def group_title(gid: int, pos: int, n_groups: int) -> str:
     """``"group 3 of 5"``; a board pose taken again (an incomplete group before it) keeps its own
