@@ -48,8 +48,10 @@ def validation_moves(session: Session, gid: int, T_home: np.ndarray, home) -> li
     pool = session._plan(gid, T_home, home, max(session.plan_settings.candidates, 3 * k), 1)
     taken = [T_home] + [s.T_base_tcp for s in session.samples if s.group == gid]
     held = []
-    for T in farthest(pool.targets, taken, k):
-        if not session._move(T, gid):
+    for T in farthest(pool.targets, taken, len(pool.targets)):  # the farthest first, until k are recorded
+        if len(held) == k:
+            break
+        if not session._move(T, gid):  # the motion gate's path check may refuse the way there
             continue
         cap = session.capture(gid, session.writer.next_sample_index, home.sharpness)
         if cap.complete:
