@@ -77,7 +77,8 @@ def measure(folder: Path, tool: bool, models, n_splits: int, choose: bool) -> li
     from hybrid_handeye.calibrate.board import object_points
     from hybrid_handeye.calibrate.bundle import BundleOptions, bundle_adjust
     from hybrid_handeye.calibrate.bundle.model_choice import CANDIDATES, choose_model, predicted_misfit
-    from hybrid_handeye.calibrate.dataset import LoadOptions, load_capture_folder
+    from hybrid_handeye.calibrate.capture_folder import load_capture_folder
+    from hybrid_handeye.calibrate.dataset import LoadOptions
 
     ds = load_capture_folder(folder, LoadOptions(workers=1))
     camera = ds.camera_names()[0]

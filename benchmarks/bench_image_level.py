@@ -54,7 +54,7 @@ def _rms(runs) -> dict[str, tuple[float, float]]:
 
 
 def rendered(tmp: Path, groups: int, per_group: int) -> list[tuple]:
-    from hybrid_handeye.calibrate.dataset import load_capture_folder
+    from hybrid_handeye.calibrate.capture_folder import load_capture_folder
     from hybrid_handeye.calibrate.synthetic import write_capture_folder
     from hybrid_handeye.recordings.rig import BoardSpec, CameraIntrinsics
 

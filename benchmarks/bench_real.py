@@ -239,7 +239,8 @@ def _score_logo(ds, pnp, tool, variants, tally):
 
 def measure(name: str, folder: Path, a) -> dict:
     from hybrid_handeye.calibrate.bundle import BundleOptions
-    from hybrid_handeye.calibrate.dataset import LoadOptions, load_capture_folder
+    from hybrid_handeye.calibrate.capture_folder import load_capture_folder
+    from hybrid_handeye.calibrate.dataset import LoadOptions
 
     t0 = time.perf_counter()
     params = {"fallbacks": False} if a.no_fallbacks else {}

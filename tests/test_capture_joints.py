@@ -10,7 +10,8 @@ import pytest
 import yaml
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle import bundle_adjust
-from hybrid_handeye.calibrate.dataset import LoadOptions, load_capture_folder
+from hybrid_handeye.calibrate.capture_folder import load_capture_folder
+from hybrid_handeye.calibrate.dataset import LoadOptions
 from hybrid_handeye.calibrate.errors import CalibrationInputError
 from hybrid_handeye.calibrate.samples_csv import read_samples_csv
 from hybrid_handeye.calibrate.synthetic import simulate, write_capture_folder

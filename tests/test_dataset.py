@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import yaml
 from hybrid_handeye import transforms as tf
-from hybrid_handeye.calibrate.dataset import LoadOptions, dataset_from_session, load_capture_folder, load_dataset
+from hybrid_handeye.calibrate.capture_folder import load_capture_folder
+from hybrid_handeye.calibrate.dataset import LoadOptions, dataset_from_session, load_dataset
 from hybrid_handeye.calibrate.errors import CalibrationInputError
 from hybrid_handeye.calibrate.synthetic import (
     board_texture,

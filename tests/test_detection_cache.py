@@ -7,7 +7,8 @@ import cv2
 import numpy as np
 import pytest
 from hybrid_handeye.calibrate import detect_run
-from hybrid_handeye.calibrate.dataset import LoadOptions, load_capture_folder
+from hybrid_handeye.calibrate.capture_folder import load_capture_folder
+from hybrid_handeye.calibrate.dataset import LoadOptions
 from hybrid_handeye.calibrate.synthetic import simulate, write_capture_folder
 from hybrid_handeye.recordings import detection_cache
 from hybrid_handeye.recordings.rig import BoardSpec, CameraIntrinsics

@@ -74,7 +74,7 @@ def test_image_level_beats_pose_level_on_noisy_corners(tmp_path):
 
 
 def test_cli_mcap_input_and_options(capture, tmp_path, capsys):
-    from hybrid_handeye.calibrate.dataset import load_capture_folder
+    from hybrid_handeye.calibrate.capture_folder import load_capture_folder
     from hybrid_handeye.recordings.model import CameraView, Sample, SessionMeta
     from hybrid_handeye.recordings.writer import RecordingWriter
 
