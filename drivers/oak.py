@@ -235,6 +235,7 @@ class OakCamera(Camera):
             raise DriverError(f"{where}.intrinsics.size {[self.override.width, self.override.height]} "
                               f"differs from {where}.resolution {list(self.resolution)}.")
         self.device = OakDevice(self.requested_id)  # its own, unless the factory groups it with others
+        self.device.add(self)
         self._queue = None
         self._control = None
         self._intrinsics: Intrinsics | None = None

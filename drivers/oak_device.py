@@ -105,8 +105,6 @@ class OakDevice:
 
     def attach(self, cam) -> None:
         """Open the device and start its pipeline if no member has yet; ``cam`` is then attached."""
-        if cam not in self.members:
-            self.members.append(cam)  # a camera used alone (tests, handeye devices): its own device
         if self.device is None:
             self._open()
         self._attached.add(id(cam))
