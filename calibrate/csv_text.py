@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 from hybrid_handeye.calibrate.errors import CalibrationInputError
+from hybrid_handeye.input_file import read_bytes
 
 MAX_TRANSLATION_M = 10.0  # farther poses (beyond any arm's reach or camera's board range) are mm or cm
 MAX_VALUE = 1e6  # any number beyond this is a typo or garbage (and would overflow the unit checks)
@@ -85,16 +86,8 @@ class CsvFile:
 
     def _rows(self) -> list[Row]:
         path = self.path
-        if not path.exists():
-            raise CalibrationInputError(f"{self._where} does not exist. Check the path; the file is a CSV with "
-                                        f"the header {self.header}.")
-        if path.is_dir():
-            raise CalibrationInputError(f"{self._where} is a directory, not a .csv file.")
-        try:
-            raw = path.read_bytes()
-        except OSError as exc:
-            raise CalibrationInputError(f"{self._where} cannot be read: {exc.strerror or exc}. Check the file's "
-                                        "permissions (or copy it somewhere readable).") from None
+        raw = read_bytes(path, self._where, f"Check the path; the file is a CSV with the header {self.header}.",
+                         CalibrationInputError, directory="is a directory, not a .csv file")
         wide = _wide_encoding(raw)
         if wide:
             raise self.error(None, f"is {wide} text, not UTF-8 (a spreadsheet's 'Unicode text' export). Save "

@@ -16,6 +16,7 @@ import yaml
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.errors import CalibrationInputError
 from hybrid_handeye.calibrate.solve_record import SolveRecord
+from hybrid_handeye.input_file import read_text
 from hybrid_handeye.recordings.calibration_file import read_calibration_file, write_calibration_file
 from hybrid_handeye.recordings.errors import RecordingError
 from hybrid_handeye.recordings.model import plain
@@ -191,17 +192,10 @@ def load_initial_guess(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """``--initial-guess FILE``: a YAML with ``X`` and ``Y`` as 4x4 matrices in metres (a
     ``calibration.yaml`` with ``wrist``/``fixed`` cameras is accepted too)."""
     path = Path(path)
-    if not path.exists():
-        raise CalibrationInputError(f"initial guess file {path} does not exist. Give a YAML file with "
-                                    "keys X and Y, each a 4x4 matrix in metres.")
-    if path.is_dir():
-        raise CalibrationInputError(f"initial guess file {path} is a directory. Give a YAML file with keys X "
-                                    "and Y, each a 4x4 matrix in metres (or a calibration.yaml).")
+    text = read_text(path, f"initial guess file {path}", "Give a YAML file with keys X and Y, each a 4x4 matrix in "
+                     "metres (or a calibration.yaml).", CalibrationInputError)
     try:
-        d = yaml.safe_load(path.read_text())
-    except UnicodeDecodeError:
-        raise CalibrationInputError(f"initial guess file {path} is not UTF-8 text. Give a YAML file with keys X "
-                                    "and Y, each a 4x4 matrix in metres.") from None
+        d = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise CalibrationInputError(f"initial guess file {path} is not valid YAML ({yaml_problem(exc)}). Give keys X "
                                     "and Y, each a 4x4 matrix in metres, e.g. 'X: [[1, 0, 0, 0], [0, 1, 0, 0], "

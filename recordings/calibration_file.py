@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 from hybrid_handeye import transforms as tf
+from hybrid_handeye.input_file import read_text
 from hybrid_handeye.recordings.errors import RecordingError
 from hybrid_handeye.recordings.rig import yaml_problem
 
@@ -73,13 +74,10 @@ def write_calibration_file(doc: dict, out_dir: str | Path) -> Path:
 
 
 def _document(path: Path) -> dict:
-    if not path.is_file():
-        what = "is a directory without a calibration.yaml" if path.is_dir() else "does not exist"
-        raise RecordingError(f"calibration file {path} {what}; {FIX} (run 'handeye calibrate' to make one).")
+    text = read_text(path, f"calibration file {path}", f"{FIX.capitalize()} (run 'handeye calibrate' to make one).",
+                     RecordingError, directory="is a directory without a calibration.yaml")
     try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except UnicodeDecodeError:
-        raise RecordingError(f"calibration file {path} is not UTF-8 text; {FIX}.") from None
+        doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise RecordingError(f"calibration file {path} is not valid YAML ({yaml_problem(exc)}); {FIX}.") from None
     cams = doc.get("cameras") if isinstance(doc, dict) else None

@@ -14,6 +14,7 @@ import json
 from collections.abc import Iterator
 from pathlib import Path
 
+from hybrid_handeye.input_file import open_file
 from hybrid_handeye.recordings import messages, schemas
 from hybrid_handeye.recordings.errors import RecordingError
 from hybrid_handeye.recordings.model import CameraView, Event, Sample, SessionMeta, StaticTransform
@@ -91,18 +92,9 @@ class Recording:
         from mcap.records import Chunk, Header, Metadata
         from mcap.stream_reader import StreamReader
 
-        p = self.path
-        if not p.exists():
-            raise RecordingError(f"recording {p} does not exist. Check the path (a .mcap file written by "
-                                 "`handeye acquire`).")
-        if p.is_dir():
-            raise RecordingError(f"recording {p} is a directory, not an .mcap file. Give the recording's file "
-                                 "path (a capture folder goes to `handeye calibrate` directly).")
-        try:
-            f = open(p, "rb")  # noqa: SIM115 - closed by the with below
-        except OSError as exc:
-            raise RecordingError(f"recording {p} cannot be read: {exc.strerror or exc}. Check the file's "
-                                 "permissions (or copy it somewhere readable).") from None
+        f = open_file(self.path, f"recording {self.path}", "Give the path of an .mcap file written by `handeye "
+                      "acquire` (a capture folder goes to `handeye calibrate` directly).", RecordingError,
+                      directory="is a directory, not an .mcap file")
         with f:
             magic = f.read(len(MCAP_MAGIC))
             if magic != MCAP_MAGIC:

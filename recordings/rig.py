@@ -19,6 +19,7 @@ import yaml
 from hybrid_handeye import intrinsics
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.board_geometry import BoardSpec, parse_board
+from hybrid_handeye.input_file import read_text
 from hybrid_handeye.intrinsics import CameraIntrinsics
 from hybrid_handeye.recordings.errors import RigFileError
 from hybrid_handeye.settings import gather, parse_section, setting
@@ -83,13 +84,8 @@ def rig_text(raw: dict) -> str:
 
 def load_rig(path: str | Path) -> Rig:
     path = Path(path)
-    if not path.exists():
-        raise RigFileError(f"rig file {path} does not exist. Give the path of a rig YAML file "
-                           "(see examples/sim_rig.yaml).")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (UnicodeDecodeError, IsADirectoryError) as exc:
-        raise RigFileError(f"rig file {path} is not a readable YAML text file ({exc}).") from None
+    text = read_text(path, f"rig file {path}", "Give the path of a rig YAML file (see examples/sim_rig.yaml).",
+                     RigFileError)
     return parse_rig(text, path)
 
 
@@ -216,15 +212,13 @@ class BagRig:
 def load_bag_rig(path: str | Path) -> BagRig:
     """The rig file given with a bag (``board`` alone is enough); raises RigFileError."""
     path = Path(path)
-    if not path.is_file():
-        raise RigFileError(f"rig file {path} does not exist. A bag needs a rig file with at least the board "
-                           "(board: {type: charuco, squares: [7, 5], square_length_m: 0.04, ...}).")
     where = f"rig file {path}"
+    text = read_text(path, where, "A bag needs a rig file with at least the board "
+                     "(board: {type: charuco, squares: [7, 5], square_length_m: 0.04, ...}).", RigFileError)
     try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        problem = yaml_problem(exc) if isinstance(exc, yaml.YAMLError) else str(exc)
-        raise RigFileError(f"{where} is not valid YAML ({problem}). Fix the syntax and retry.") from None
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise RigFileError(f"{where} is not valid YAML ({yaml_problem(exc)}). Fix the syntax and retry.") from None
     if not isinstance(raw, dict):
         raise RigFileError(f"{where} must be a YAML mapping with a 'board' section.")
     board = parse_board(raw.get("board"), where, RigFileError)

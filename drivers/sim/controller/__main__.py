@@ -129,11 +129,13 @@ PERFECT_ROBOT = {"kinematic_error": None, "reading_noise": None}
 def load_rig(path: str) -> dict:
     """A rig file as a plain mapping (``DriverError`` naming the file when it cannot be read)."""
     import yaml
+    from hybrid_handeye.input_file import read_text
 
+    text = read_text(path, f"rig file {path}", "Give the path of a rig YAML file (see examples/sim_rig.yaml).",
+                     DriverError)
     try:
-        with open(path, encoding="utf-8") as f:
-            raw = yaml.safe_load(f)
-    except (OSError, yaml.YAMLError) as exc:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
         raise DriverError(f"cannot read the rig file {path}: {exc}") from None
     if not isinstance(raw, dict):
         raise DriverError(f"{path}: a rig file is a mapping with 'board', 'robot' and 'cameras' sections.")
