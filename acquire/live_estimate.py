@@ -109,7 +109,7 @@ def group_axis_spread(data) -> float:
     return float(np.sqrt(max(np.linalg.eigvalsh(W.T @ W / len(W))[0], 0.0)))
 
 
-def estimate(samples, wrist: str, fixed: str, method: str = "auto", robot: dict | None = None,
+def estimate(samples, wrist: str, fixed: str, method: str = "ml", robot: dict | None = None,
              accuracy=None) -> PairEstimate:
     """The current calibration of one camera pair from the recorded samples. ``robot``: the
     recording's robot metadata (``model``, ``tcp_offset``; None: unknown, the arm is taken as

@@ -10,18 +10,18 @@ from __future__ import annotations
 from pathlib import Path
 
 from hybrid_handeye.calibrate import bag_options
-
-METHOD_NAMES = ("auto", "closed-form", "paper", "two-step")  # calibrate.solvers.METHODS (kept import-free)
+from hybrid_handeye.calibrate.methods import AUTO, METHODS, ML
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("input", metavar="INPUT",
                         help="an .mcap recording, a pose table .csv or a capture folder")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder for calibration.yaml")
-    parser.add_argument("--method", default="auto", choices=METHOD_NAMES,
-                        help="solver (default auto: for recordings and capture folders, bundle adjustment over every "
-                             "corner; for pose tables, closed form + maximum-likelihood refinement). paper, "
-                             "two-step and closed-form work on poses (PnP board poses for image inputs)")
+    parser.add_argument("--method", default=AUTO, choices=METHODS,
+                        help="solver (default auto: the most accurate the input allows: for recordings, capture "
+                             "folders and bags, bundle adjustment over every corner; for pose tables, ml). ml "
+                             "(closed form + maximum-likelihood refinement), paper, two-step and closed-form work "
+                             "on poses (PnP board poses of the first wrist and fixed camera for image inputs)")
     parser.add_argument("--initial-guess", metavar="FILE", default=None,
                         help="YAML with X and Y as 4x4 matrices in metres (the paper method's start)")
     parser.add_argument("--quiet", action="store_true",
@@ -234,12 +234,12 @@ def _calibrate_pose_table(path: Path, method: str, options, guess, guess_path: s
     try:
         check_consistency(data, sol.X, sol.Y, source=str(path))
     except CalibrationInputError as exc:
-        if sol.method == "auto" or "They do fit if" in str(exc):
+        if sol.method == ML or "They do fit if" in str(exc):
             raise
         raise type(exc)(f"{exc} (--method auto also down-weights a few bad samples.)") from None
     if sol.outliers:
         sol.warnings.append(f"the down-weighted samples are on {data.describe(sol.outliers[:20])} of {path}.")
-    elif sol.method != "auto":
+    elif sol.method != ML:
         odd = suspicious_samples(data, sol.X, sol.Y)
         if odd:
             sol.warnings.append(f"{path}, {data.describe(odd[:20])}: fits far worse than the other samples (a "
@@ -247,7 +247,7 @@ def _calibrate_pose_table(path: Path, method: str, options, guess, guess_path: s
                                 "--method auto, which down-weights such samples.")
     if guess is not None and sol.method in ("closed-form", "two-step"):
         sol.warnings.append(f"{sol.method} does not use an initial guess; {guess_path} was ignored "
-                            "(only --method paper and auto start from it).")
+                            "(only --method paper, ml and auto start from it).")
     result = to_result(sol, wrist_name="wrist", fixed_name="fixed")
     result.extra = {"input": str(path), **result.extra,
                     "robot_kinematics": {"mode": "off", "applied": False,

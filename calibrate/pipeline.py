@@ -1,8 +1,9 @@
 """``calibrate_path``: an .mcap recording or a capture folder -> ``DIR/calibration.yaml`` (+ report).
 
 ``method="auto"`` runs the image-level bundle adjustment (calibrate.bundle) over every corner
-of every view. ``closed-form``, ``paper`` and ``two-step`` run the pose-level solvers
-(calibrate.solvers) on PnP board poses of the first wrist and fixed camera instead.
+of every view. ``ml``, ``closed-form``, ``paper`` and ``two-step`` run the pose-level solvers
+(calibrate.solvers) on PnP board poses of the first wrist and fixed camera instead (the names:
+calibrate.methods).
 
 The options are a :class:`calibrate.solve_options.SolveOptions` (the command line parses them).
 Every solve attaches a :class:`calibrate.solve_record.SolveRecord` to its result for the report.
@@ -14,12 +15,11 @@ from dataclasses import replace
 
 import numpy as np
 from hybrid_handeye.calibrate.errors import CalibrationInputError, DegenerateDataError
+from hybrid_handeye.calibrate.methods import AUTO, METHODS, resolve
 from hybrid_handeye.calibrate.solvers.two_step import DEFAULT_HANDEYE_METHOD
 
-POSE_METHODS = ("closed-form", "paper", "two-step")
 
-
-def calibrate_path(input_path, out_dir, method: str = "auto", initial_guess=None, options=None, progress=None):
+def calibrate_path(input_path, out_dir, method: str = AUTO, initial_guess=None, options=None, progress=None):
     """Solve ``input_path`` (an .mcap recording or a capture folder), write ``out_dir/calibration.yaml``
     and, when ``options.report``, the report, all written aside and swapped in together
 (:mod:`calibrate.output`). Returns the CalibrationResult.
@@ -34,8 +34,9 @@ def calibrate_path(input_path, out_dir, method: str = "auto", initial_guess=None
     from hybrid_handeye.calibrate.result import write_calibration_yaml
     from hybrid_handeye.calibrate.solve_options import SolveOptions
 
-    if method not in ("auto",) + POSE_METHODS:
-        raise CalibrationInputError(f"unknown method {method!r}; choose auto, {', '.join(POSE_METHODS)}.")
+    if method not in METHODS:
+        raise CalibrationInputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}.")
+    method = resolve(method, images=True)
     opts = options or SolveOptions()
     dataset = load_dataset(input_path, opts.load, progress)
     if progress is not None:
@@ -44,7 +45,7 @@ def calibrate_path(input_path, out_dir, method: str = "auto", initial_guess=None
     full, split = dataset, None
     if opts.validate:
         dataset, split = _hold_out(dataset, opts, progress)
-    if method == "auto":
+    if method == AUTO:
         result = solve_image_level(dataset, initial_guess, replace(opts.bundle, min_corners=opts.load.min_corners),
                                    progress, choose_arm_model=opts.arm_model == "choose")
     else:
@@ -53,7 +54,7 @@ def calibrate_path(input_path, out_dir, method: str = "auto", initial_guess=None
     if split is not None:
         from hybrid_handeye.calibrate.validation import predict_held_out
 
-        mount = opts.bundle.board_mount if method == "auto" else "static"
+        mount = opts.bundle.board_mount if method == AUTO else "static"
         result.extra["validation"] = predict_held_out(full, split, result, mount).to_dict()
     result.warnings = list(dataset.warnings) + list(result.warnings)
     data = prepare(result, dataset)  # the derived warnings and the verdict, before anything is written
@@ -117,7 +118,7 @@ def solve_image_level(dataset, initial_guess=None, options=None, progress=None, 
         if f:
             initial[f] = np.asarray(Y0, dtype=float)
     res = bundle_adjust(dataset, opts, initial=initial, progress=progress)
-    out = res.to_calibration_result(dataset, method="auto")
+    out = res.to_calibration_result(dataset, method=AUTO)
     out.extra = {"solver": IMAGE_SOLVER, **out.extra}
     if choice is not None:
         out.extra["arm_model_choice"] = choice.to_dict()
@@ -160,7 +161,7 @@ def pnp_pose_data(dataset, wrist: str | None = None, fixed: str | None = None):
     fixed = fixed or _first(dataset, "fixed")
     if wrist is None or fixed is None:
         raise DegenerateDataError(
-            "the pose-level methods (closed-form, paper, two-step) need a wrist and a fixed camera that both "
+            "the pose-level methods (ml, closed-form, paper, two-step) need a wrist and a fixed camera that both "
             "saw the board; use --method auto for wrist-only or fixed-only rigs.")
     poses: dict[str, dict[int, np.ndarray]] = {wrist: {}, fixed: {}}
     for v in dataset.views:

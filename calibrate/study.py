@@ -22,9 +22,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from hybrid_handeye.calibrate.errors import CalibrationInputError
+from hybrid_handeye.calibrate.methods import resolve
 
 LEVELS = ("high", "medium", "low")
-METHODS = ("auto", "paper", "two-step", "closed-form")
+METHODS = ("ml", "paper", "two-step", "closed-form")  # calibrate.methods.POSE_METHODS; auto is ml
 QUANTITIES = ("rot_X", "t_X", "rot_Y", "t_Y")
 # Human units per quantity (rotation in degrees, translation in millimetres) and labels.
 UNITS = {"rot_X": ("deg", 180.0 / math.pi), "t_X": ("mm", 1e3), "rot_Y": ("deg", 180.0 / math.pi),
@@ -69,7 +70,7 @@ def _check_args(args) -> None:
     if bad:
         raise CalibrationInputError(f"--noise {' '.join(bad)}: unknown noise level; use any of "
                                     f"{' '.join(LEVELS)} (the paper's Table II).")
-    bad = [m for m in args.methods if m not in METHODS]
+    bad = [m for m in args.methods if resolve(m, images=False) not in METHODS]
     if bad:
         raise CalibrationInputError(f"--methods {' '.join(bad)}: unknown method; use any of {' '.join(METHODS)}.")
     if not 1 <= args.trials <= 100000:
@@ -225,7 +226,7 @@ def plot(rows: list[dict], out_dir: Path) -> list[Path]:
     out_dir = Path(out_dir)
     paths = []
     methods = list(dict.fromkeys(r["method"] for r in rows if r["method"] != BOUND))
-    styles = {"auto": ("tab:green", "o", "-"), "paper": ("tab:red", "s", "-"), "two-step": ("tab:blue", "^", "--"),
+    styles = {"ml": ("tab:green", "o", "-"), "paper": ("tab:red", "s", "-"), "two-step": ("tab:blue", "^", "--"),
               "closed-form": ("tab:orange", "d", ":")}
     grid = (("rot_X", "rot_Y"), ("t_X", "t_Y"))
     for lv in dict.fromkeys(r["noise"] for r in rows):
@@ -277,7 +278,8 @@ def run(args) -> int:
         if sys.stderr.isatty():
             print(f"\rtrial {done}/{total}", end="" if done < total else "\n", file=sys.stderr, flush=True)
 
-    rows = run_study(levels=args.noise, trials=args.trials, groups=args.groups, methods=args.methods,
+    rows = run_study(levels=args.noise, trials=args.trials, groups=args.groups,
+                     methods=[resolve(m, images=False) for m in args.methods],
                      seed=args.seed, per_group=args.per_group, known_noise=args.known_noise, progress=progress)
     print(format_table(rows, args.trials))
     csv_path = write_csv(rows, out / "study.csv")

@@ -26,7 +26,7 @@ def test_calibrate_csv_auto(noisy_csv, tmp_path, capsys):
     sim, p = noisy_csv
     assert main(["calibrate", str(p), "--out", str(tmp_path)]) == 0
     d = _load(tmp_path)
-    assert d["method"] == "auto" and d["samples_used"] == 50
+    assert d["method"] == "ml" and d["samples_used"] == 50  # auto on a pose table: the pose-level ML
     w, f = d["cameras"]["wrist"], d["cameras"]["fixed"]
     assert w["mount"] == "wrist" and w["parent"] == "tcp" and f["mount"] == "fixed" and f["parent"] == "base"
     X, Y = np.array(w["matrix"]), np.array(f["matrix"])
@@ -58,13 +58,13 @@ def test_calibrate_csv_paper_with_initial_guess(noisy_csv, tmp_path, capsys):
     assert np.degrees(er) < 0.3 and et < 3e-3
 
 
-@pytest.mark.parametrize("method", ["auto", "closed-form", "paper", "two-step"])
+@pytest.mark.parametrize("method", ["auto", "ml", "closed-form", "paper", "two-step"])
 def test_every_method_exact_on_noise_free_table(tmp_path, method, capsys):
     sim = S.simulate_paper(3, noise=None, rng=12)
     p = write_pose_table(tmp_path / "clean.csv", sim.data)
     assert main(["calibrate", str(p), "--out", str(tmp_path / "o"), "--method", method]) == 0
     d = _load(tmp_path / "o")
-    assert d["method"] == method
+    assert d["method"] == ("ml" if method == "auto" else method)  # auto on a pose table: the pose-level ML
     for cam, T_true in (("wrist", sim.X), ("fixed", sim.Y)):
         er, et = tf.pose_error(np.array(d["cameras"][cam]["matrix"]), T_true)
         assert er < 1e-9 and et < 1e-9
@@ -162,9 +162,15 @@ def test_bad_initial_guess_exits_2(noisy_csv, tmp_path, capsys):
 
 
 def test_cli_method_names_match_the_solvers():
+    import argparse
+
     from hybrid_handeye.calibrate import calibrate_cmd, solvers
 
-    assert tuple(calibrate_cmd.METHOD_NAMES) == tuple(solvers.METHODS)
+    p = argparse.ArgumentParser()
+    calibrate_cmd.add_arguments(p)
+    method = next(a for a in p._actions if a.dest == "method")
+    assert method.default == "auto" and tuple(method.choices) == ("auto", *solvers.METHODS)
+    assert "ml" in solvers.METHODS and "auto" not in solvers.METHODS  # one meaning per name
 
 
 def test_cli_handeye_methods_match_the_two_step_solver():

@@ -404,7 +404,7 @@ def test_a_bad_input_leaves_no_empty_output_folder(tmp_path, capsys):
     assert rc == 2 and "empty.csv" in err and not (tmp_path / "new").exists()
 
 
-@pytest.mark.parametrize("method", ["auto", "closed-form", "paper", "two-step"])
+@pytest.mark.parametrize("method", ["auto", "ml", "closed-form", "paper", "two-step"])
 def test_calibration_yaml_follows_the_contract_key_by_key(table, tmp_path, capsys, method):
     from scipy.spatial.transform import Rotation
 
@@ -412,7 +412,8 @@ def test_calibration_yaml_follows_the_contract_key_by_key(table, tmp_path, capsy
     rc, _, err = _calibrate(capsys, p, "--out", tmp_path / "o", "--method", method)
     assert rc == 0, err
     d = _assert_close(tmp_path / "o", sim, rot_deg=0.5, t_mm=5.0)
-    assert d["method"] == method and d["samples_used"] == len(sim.data) and isinstance(d["samples_used"], int)
+    ran = "ml" if method == "auto" else method  # auto on a pose table is the pose-level ML
+    assert d["method"] == ran and d["samples_used"] == len(sim.data) and isinstance(d["samples_used"], int)
     for cam, parent in (("wrist", "tcp"), ("fixed", "base")):
         c = d["cameras"][cam]
         assert c["mount"] == cam and c["parent"] == parent
@@ -422,7 +423,7 @@ def test_calibration_yaml_follows_the_contract_key_by_key(table, tmp_path, capsy
         q = np.array(c["quaternion_xyzw"])  # scipy's as_quat is x, y, z, w: an independent check of the order
         assert np.allclose(Rotation.from_quat(q).as_matrix(), M[:3, :3], atol=1e-12)
         assert abs(np.linalg.norm(q) - 1.0) < 1e-12
-        if method == "auto":
+        if ran == "ml":
             s = c["sigma"]
             assert set(s) == {"rotation_deg", "translation_mm"} and all(0 < v < 5 for v in s.values())
 

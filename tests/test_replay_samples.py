@@ -29,7 +29,7 @@ def test_inspect_reads_the_whole_sample(path, capsys):
     assert str(len(rec.samples(load_images=False))) in out
 
 
-@pytest.mark.parametrize("method", ["auto", "closed-form", "paper", "two-step"])
+@pytest.mark.parametrize("method", ["auto", "ml", "closed-form", "paper", "two-step"])
 @pytest.mark.parametrize("path", SAMPLES, ids=lambda p: p.name)
 def test_calibrating_the_sample_recovers_the_simulated_truth(path, method, tmp_path, capsys):
     truth = open_recording(path).meta.extra["sim_truth"]

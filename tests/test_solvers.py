@@ -165,7 +165,7 @@ def test_to_result_carries_sigma_and_logs(clean, tmp_path):
     path = write_calibration_yaml(res, tmp_path)
     back = read_calibration_yaml(path)
     assert np.allclose(back.T("wrist"), sol.X) and np.allclose(back.T("fixed"), sol.Y)
-    assert back.method == "auto" and back.samples_used == 30
+    assert back.method == "ml" and back.samples_used == 30
 
 
 def test_arm_rotating_only_between_groups_is_solvable_but_not_by_two_step():

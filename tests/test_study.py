@@ -77,7 +77,7 @@ def test_study_numbers_are_consistent(tiny_study):
     # The maximum-likelihood method is near the bound (3x is far outside what 2 trials of an
     # efficient estimator give: chi^2 with 6 degrees of freedom above 54).
     for r in rows:
-        if r["method"] == "auto":
+        if r["method"] == "ml":
             assert all(float(r[f"ratio_{q}"]) < 3.0 for q in study.QUANTITIES), r
         # The RMS column and the ratio column agree with the bound row.
         ref = crb[(r["noise"], int(r["samples"]))]

@@ -77,12 +77,12 @@ def _moved(prob, A: np.ndarray, u: np.ndarray):
 
 def sensitivity(data: PoseData, sol: PoseSolution, dA: np.ndarray) -> np.ndarray:
     """(12, k): the first-order change of ``[dt_X, dphi_X, dt_Y, dphi_Y]`` (the covariance's
-    parametrisation) of the ``auto`` solution ``sol`` of ``data`` per unit of each of k
+    parametrisation) of the ``ml`` solution ``sol`` of ``data`` per unit of each of k
     perturbations of the arm's poses, ``dA`` (N, 6, k): per sample the tool-frame
     ``[translation, rotation]`` the pose moves by (``t + R v``, ``R exp(w)``); the board poses
     follow freely."""
     if sol.T_base_board is None or sol.covariance is None:
-        raise ValueError("the sensitivity needs the maximum-likelihood solution (method auto)")
+        raise ValueError("the sensitivity needs the maximum-likelihood solution (method ml)")
     prob = ml._Problem(data)
     if sol.group_labels is not None and not np.array_equal(prob.labels, sol.group_labels):
         raise ValueError("the solution's board poses are not those of this data's groups")
@@ -108,7 +108,7 @@ def sensitivity(data: PoseData, sol: PoseSolution, dA: np.ndarray) -> np.ndarray
 
 def arm_share(data: PoseData, sol: PoseSolution, joints, robot: dict | None,
               accuracy: KinematicAccuracy | None = None) -> ArmShare:
-    """The covariance the arm's kinematic accuracy adds to ``sol`` (the ``auto`` solution of
+    """The covariance the arm's kinematic accuracy adds to ``sol`` (the ``ml`` solution of
     ``data``). ``joints``: (N, 6) the joint angles of ``data``'s samples (None: not recorded);
     ``robot``: the recording's robot metadata (``model``, ``tcp_offset``); ``accuracy``: the
     robot's stated accuracy (None: the robot section's ``rig.kinematic_accuracy``, else a

@@ -13,7 +13,7 @@ from hybrid_handeye.calibrate.solvers.noise import NoiseModel
 class PoseSolution:
     X: np.ndarray  # T_tcp_wrist (4x4, metres)
     Y: np.ndarray  # T_base_fixed (4x4, metres)
-    method: str  # the method that ran (auto, closed-form, paper, two-step)
+    method: str  # the method that ran (calibrate.methods.POSE_METHODS)
     iterations: list[dict] = field(default_factory=list)  # per-iteration log (YAML-safe values)
     converged: bool = True
     # 12x12 covariance of [dt_X, dphi_X, dt_Y, dphi_Y]: t = t_est + dt (additive, metres),
