@@ -183,6 +183,27 @@ def test_cli_handeye_methods_match_the_two_step_solver():
         assert cli.build_parser().parse_args(["calibrate", "x.csv", "--out", "d", "--handeye-method", name])
 
 
+def test_cli_choices_are_the_bundle_options_choices():
+    """The flags' choices and BundleOptions' are one list each (the options' own check refuses the rest)."""
+    import argparse
+    import dataclasses
+
+    from hybrid_handeye.calibrate import calibrate_cmd
+    from hybrid_handeye.calibrate.bundle.kinematic import KINEMATICS_MODES
+    from hybrid_handeye.calibrate.bundle.options import BOARD_MOUNTS, BundleOptions
+    from hybrid_handeye.calibrate.lsq import LOSSES
+
+    p = argparse.ArgumentParser()
+    calibrate_cmd.add_arguments(p)
+    choices = {a.dest: tuple(a.choices) for a in p._actions if a.choices}
+    assert choices["board_mount"] == BOARD_MOUNTS and set(choices["loss"]) == set(LOSSES)
+    assert choices["kinematics"] == KINEMATICS_MODES
+    opts = BundleOptions()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        opts.loss = "cauchy"  # a variant is dataclasses.replace(opts, loss="cauchy")
+    assert dataclasses.replace(opts, loss="cauchy").loss == "cauchy" and opts.loss == "huber"
+
+
 def test_image_level_options_are_parsed_and_checked(tmp_path, capsys):
     from hybrid_handeye.acquire import cli
 

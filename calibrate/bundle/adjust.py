@@ -56,7 +56,7 @@ def bundle_adjust(dataset, options: BundleOptions | None = None, initial: dict[s
 
     opts = options or BundleOptions()
     if kw:
-        opts = BundleOptions(**{**opts.__dict__, **kw})
+        opts = dataclasses.replace(opts, **kw)
     opts.validate()
     if not opts.estimate_board_scale:
         return _adjust(dataset, opts, initial, progress=progress)

@@ -4,12 +4,13 @@ size agree with the arm's motion, do the rig file's intrinsics fit the images.""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from hybrid_handeye.calibrate.bundle.options import (
     FOCAL_REL_GIVEN,
     SCALE_EXPLAINED_Z,
     SCALE_WARNING,
-    BundleOptions,
 )
 from hybrid_handeye.calibrate.bundle.problem import Problem
 from hybrid_handeye.calibrate.errors import CalibrationInputError, DegenerateDataError
@@ -22,7 +23,7 @@ def intrinsics_check(dataset, opts, active, state, P_all, scale, keep, warnings,
     sigmas, with an intrinsics change beyond 5 sigma, gets a warning: the rig file's intrinsics do
     not fit the images (0.3 % of focal length moves a camera by ~1 mm, with the reprojection
     error hardly changed). Returns {camera: {shift_mm, sigma_mm, fx_percent, ...}}."""
-    ropts = BundleOptions(**{**opts.__dict__, "refine_intrinsics": True})
+    ropts = replace(opts, refine_intrinsics=True)
     p = Problem(dataset, ropts, active, state, P_all, scale, keep, noise=noise)
     p._final = (None, None, None)
     try:

@@ -24,8 +24,11 @@ SCALE_OBSERVABLE = 0.05
 ROTATION_MISFIT_DEG = 5.0  # median AX = XB rotation misfit of the closed form beyond which the poses are mixed up
 
 
-@dataclass
+@dataclass(frozen=True)
 class BundleOptions:
+    """How the bundle adjustment runs (``handeye calibrate``'s image-level flags build it in
+    calibrate.solve_options; a variant is ``dataclasses.replace(opts, field=value)``)."""
+
     board_mount: str = "static"  # static | tool
     refine_intrinsics: bool = False
     loss: str = "huber"  # huber | cauchy | linear
