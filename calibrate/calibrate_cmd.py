@@ -212,7 +212,7 @@ def _out_error(out_dir: Path, exc: OSError):
 
 
 def _calibrate_pose_table(path: Path, method: str, options, guess, guess_path: str | None):
-    from hybrid_handeye.calibrate.errors import CalibrationInputError
+    from hybrid_handeye.calibrate.errors import CalibrationInputError, InconsistentPosesError, PoseTableError
     from hybrid_handeye.calibrate.posetable import read_pose_table
     from hybrid_handeye.calibrate.solvers import solve, to_result
     from hybrid_handeye.calibrate.solvers.consistency import check_consistency, suspicious_samples
@@ -222,7 +222,7 @@ def _calibrate_pose_table(path: Path, method: str, options, guess, guess_path: s
     try:
         sol = solve(data, method=method, initial_guess=guess, handeye_method=options.handeye_method)
     except CalibrationInputError as exc:
-        raise type(exc)(f"{path}: {exc}") from None
+        raise PoseTableError(exc, path) from exc
     if sol.method == "paper" and not sol.converged and guess is not None:
         res = sol.residuals
         raise CalibrationInputError(
@@ -233,10 +233,10 @@ def _calibrate_pose_table(path: Path, method: str, options, guess, guess_path: s
             "--method auto.")
     try:
         check_consistency(data, sol.X, sol.Y, source=str(path))
-    except CalibrationInputError as exc:
-        if sol.method == ML or "They do fit if" in str(exc):
+    except InconsistentPosesError as exc:
+        if sol.method == ML or exc.mixups:  # ml down-weights already; a mix-up has its own fix
             raise
-        raise type(exc)(f"{exc} (--method auto also down-weights a few bad samples.)") from None
+        raise PoseTableError(exc, hint="(--method auto also down-weights a few bad samples.)") from exc
     if sol.outliers:
         sol.warnings.append(f"the down-weighted samples are on {data.describe(sol.outliers[:20])} of {path}.")
     elif sol.method != ML:

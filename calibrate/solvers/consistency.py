@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 from hybrid_handeye import transforms as tf
-from hybrid_handeye.calibrate.errors import CalibrationInputError
+from hybrid_handeye.calibrate.errors import InconsistentPosesError
 from hybrid_handeye.calibrate.posedata import PoseData
 from hybrid_handeye.calibrate.solvers.solution import loop_errors
 
@@ -55,7 +55,7 @@ def diagnose(data: PoseData) -> list[str]:
 
 
 def check_consistency(data: PoseData, X: np.ndarray, Y: np.ndarray, source: str = "pose data") -> None:
-    """Raise CalibrationInputError when the solution (X, Y) leaves loop residuals no sensor noise
+    """Raise InconsistentPosesError when the solution (X, Y) leaves loop residuals no sensor noise
     explains, naming the frame mix-up that fits when one does."""
     ok, r, t = fits(data, X, Y)
     if ok:
@@ -65,8 +65,8 @@ def check_consistency(data: PoseData, X: np.ndarray, Y: np.ndarray, source: str 
             "sensor noise gives well under 1 deg and a few mm), so no X and Y explain them.")
     if found:
         what = found[0] if len(found) == 1 else "one of these holds: " + "; or ".join(found)
-        raise CalibrationInputError(f"{head} They do fit if {what}. Fix those columns and run again.")
-    raise CalibrationInputError(
+        raise InconsistentPosesError(f"{head} They do fit if {what}. Fix those columns and run again.", tuple(found))
+    raise InconsistentPosesError(
         f"{head} Check the frames: a* = T_base_tcp (the robot's pose), b* = T_wrist_board (the board in the "
         "wrist camera), c* = T_fixed_board (the board in the fixed camera), in metres and radians; that each "
         "row's three poses were taken at the same moment; and that the board did not move within a group.")
