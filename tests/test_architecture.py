@@ -157,6 +157,36 @@ def test_the_ur_driver_loads_no_simulated_device():
     assert out.stdout.strip() == "[]", out.stdout
 
 
+def _driver_unit(rel: Path) -> str:
+    """A drivers module's unit in the import graph: the emulated controller's package is one unit."""
+    parts = rel.with_suffix("").parts
+    return "drivers.sim.controller" if parts[:3] == ("drivers", "sim", "controller") else ".".join(parts)
+
+
+def test_no_import_loop_through_the_emulated_controller():
+    """The emulated controller (drivers/sim/controller/) builds its arm through drivers.factory,
+    which builds drivers.sim.emulated's mirror: so neither of those may import the controller,
+    even lazily (a loop makes the import order matter)."""
+    units = {}
+    for f in sorted((ROOT / "drivers").rglob("*.py")):
+        tree = ast.parse(f.read_text(encoding="utf-8"), filename=str(f))
+        mods = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+        mods += [n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module]
+        unit = _driver_unit(f.relative_to(ROOT))
+        units.setdefault(unit, set()).update(
+            _driver_unit(Path(*m.split(".")[1:])) for m in mods if m.startswith(PACKAGE + ".drivers."))
+    start = "drivers.sim.controller"
+    seen, todo, loop = set(), [(u, (start, u)) for u in units[start] - {start}], None
+    while todo and loop is None:
+        unit, path = todo.pop()
+        if unit == start:
+            loop = path
+        elif unit not in seen:
+            seen.add(unit)
+            todo += [(u, (*path, u)) for u in units.get(unit, ()) if u != unit]
+    assert loop is None, "import loop: " + " -> ".join(loop)
+
+
 def test_calibration_yaml_has_one_module_that_writes_and_reads_it():
     """Only recordings/calibration_file.py names the file in a path or parses it: every other
     module goes through it (CALIBRATION_FILE, write_calibration_file, read_calibration_file)."""

@@ -41,8 +41,12 @@ import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.drivers.errors import DriverError, RobotFault
 from hybrid_handeye.drivers.sim.clock import SimClock
-from hybrid_handeye.drivers.sim.controller.dashboard import HAND_COMMAND
 from hybrid_handeye.drivers.sim.robot import SimRobot
+
+# not a UR command: the emulator's simulated hand (its dashboard, drivers.sim.controller.dashboard,
+# answers it); defined here, on the side that sends it, so that this module imports nothing of the
+# emulator (which reaches drivers.factory, which builds this module's ArmMirror)
+HAND_COMMAND = "sim hand_guide"
 
 HAND_SETTLE_S = 2.0  # the dragged joints must show in the driver's readings within this
 

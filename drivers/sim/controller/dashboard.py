@@ -16,13 +16,13 @@ import time
 from typing import TYPE_CHECKING
 
 from hybrid_handeye.drivers.sim.controller.rtde_session import MAX_LOOP_WAIT_S
+from hybrid_handeye.drivers.sim.emulated import HAND_COMMAND
 from hybrid_handeye.drivers.sim.faults import ROBOT_MODE_POWER_OFF, ROBOT_MODES
 from hybrid_handeye.drivers.ur_identity import dashboard_knows
 
 if TYPE_CHECKING:
     from hybrid_handeye.drivers.sim.controller.server import RTDEServer
 
-HAND_COMMAND = "sim hand_guide"  # not a UR command: the emulator's simulated hand
 GREETING = b"Connected: Universal Robots Dashboard Server\n"
 
 
