@@ -27,40 +27,32 @@ def check_file(path: str | Path, where: str, fix: str, error: type[Exception], *
     return path
 
 
-def _unreadable(where: str, exc: OSError, error: type[Exception]) -> Exception:
-    return error(f"{where} cannot be read: {exc.strerror or exc}. {UNREADABLE_FIX}")
-
-
 def open_file(path: str | Path, where: str, fix: str, error: type[Exception], *,
               directory: str = "is a directory") -> BinaryIO:
     """``path`` opened for binary reading (the caller closes it), after :func:`check_file`."""
-    path = check_file(path, where, fix, error, directory=directory)
-    try:
-        return open(path, "rb")  # noqa: SIM115 - the caller's with closes it
-    except OSError as exc:
-        raise _unreadable(where, exc, error) from None
+    return _read(path, where, fix, error, directory, lambda p: open(p, "rb"))  # noqa: SIM115 - the caller's with
 
 
 def read_bytes(path: str | Path, where: str, fix: str, error: type[Exception], *,
                directory: str = "is a directory") -> bytes:
     """The bytes of ``path``, after :func:`check_file`."""
-    path = check_file(path, where, fix, error, directory=directory)
-    try:
-        return path.read_bytes()
-    except OSError as exc:
-        raise _unreadable(where, exc, error) from None
+    return _read(path, where, fix, error, directory, lambda p: p.read_bytes())
 
 
 def read_text(path: str | Path, where: str, fix: str, error: type[Exception], *,
               directory: str = "is a directory") -> str:
     """The UTF-8 text of ``path`` (universal line ends), after :func:`check_file`."""
+    return _read(path, where, fix, error, directory, lambda p: p.read_text(encoding="utf-8"))
+
+
+def _read(path, where: str, fix: str, error: type[Exception], directory: str, read):
     path = check_file(path, where, fix, error, directory=directory)
     try:
-        return path.read_text(encoding="utf-8")
+        return read(path)
     except UnicodeDecodeError:
         raise error(f"{where} is not UTF-8 text. {fix}") from None
     except OSError as exc:
-        raise _unreadable(where, exc, error) from None
+        raise error(f"{where} cannot be read: {exc.strerror or exc}. {UNREADABLE_FIX}") from None
 
 
 __all__ = ["UNREADABLE_FIX", "check_file", "open_file", "read_bytes", "read_text"]
