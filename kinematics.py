@@ -155,7 +155,7 @@ class ArmErrorModel:
 
 # A factory-calibrated UR5's typical residual error (drivers/sim/robot_settings.py gives the
 # sources and the resulting TCP error, ~0.75 mm RMS): the simulated robot's defaults, and the
-# shape the offline generator (calibrate/synthetic.py) scales to a chosen error level.
+# shape the tests' offline generator (tests/support/synthetic.py) scales to a chosen error level.
 UR5_TYPICAL_ERROR = ArmErrorModel(link_m=0.2e-3, twist_rad=math.radians(0.01), joint_zero_rad=math.radians(0.02),
                              translation_m=0.02e-3, rotation_rad=math.radians(0.001))
 

@@ -30,9 +30,11 @@ from hybrid_handeye.calibrate.chessboard import SB_DEFAULT
 from hybrid_handeye.calibrate.detect import BoardDetector
 from hybrid_handeye.calibrate.detect_run import detect_all
 from hybrid_handeye.calibrate.detector_settings import make_charuco_detector
-from hybrid_handeye.calibrate.synthetic import board_texture
 from hybrid_handeye.recordings.detection_cache import DetectionCache, image_key
 from hybrid_handeye.recordings.rig import BoardSpec, load_rig
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root: tests.support
+from tests.support.synthetic import board_texture  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RATIO_TARGET, CACHE_TARGET = 1.5, 0.10

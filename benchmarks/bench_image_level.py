@@ -21,7 +21,9 @@ from pathlib import Path
 import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.pipeline import solve_image_level, solve_pose_level
-from hybrid_handeye.calibrate.synthetic import board_texture, render_view, simulate, true_board_pose
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root: tests.support
+from tests.support.synthetic import board_texture, render_view, simulate, true_board_pose  # noqa: E402
 
 
 def errors(result, truth) -> dict[str, tuple[float, float]]:
@@ -55,8 +57,9 @@ def _rms(runs) -> dict[str, tuple[float, float]]:
 
 def rendered(tmp: Path, groups: int, per_group: int) -> list[tuple]:
     from hybrid_handeye.calibrate.capture_folder import load_capture_folder
-    from hybrid_handeye.calibrate.synthetic import write_capture_folder
     from hybrid_handeye.recordings.rig import BoardSpec, CameraIntrinsics
+
+    from tests.support.synthetic import write_capture_folder
 
     board = BoardSpec(squares=(9, 7), square_length_m=0.03, marker_length_m=0.022)
     intr = CameraIntrinsics((960, 720), np.array([[850.0, 0, 478], [0, 851.0, 362], [0, 0, 1]]),
@@ -94,7 +97,8 @@ def timing() -> list[tuple]:
 def detection(n: int) -> list[tuple]:
     import cv2
     from hybrid_handeye.calibrate.detect import detect_views
-    from hybrid_handeye.calibrate.synthetic import BOARD_88, default_intrinsics
+
+    from tests.support.synthetic import BOARD_88, default_intrinsics
 
     intr = default_intrinsics()
     ds, truth = simulate(n_groups=max(1, n // 10), per_group=10, noise_px=0.0, rng=3, wrist=1, fixed=0)

@@ -22,7 +22,9 @@ Columns: ``iter / nfev``: the in-house LM's iterations / the peer's function eva
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
@@ -31,8 +33,10 @@ from hybrid_handeye.calibrate.board import object_points
 from hybrid_handeye.calibrate.bundle import BundleOptions
 from hybrid_handeye.calibrate.bundle.initialise import initialise
 from hybrid_handeye.calibrate.bundle.problem import Problem
-from hybrid_handeye.calibrate.synthetic import simulate
 from scipy.optimize import least_squares
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root: tests.support
+from tests.support.synthetic import simulate  # noqa: E402
 
 MAX_NFEV = 100  # a peer's evaluations / iterations at the most (the in-house solve needs < 20 here)
 # every solver stops when an iteration lowers the cost by less than this fraction (the in-house LM's rule)

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import sys
 import time
 from pathlib import Path
 
@@ -43,11 +44,13 @@ from hybrid_handeye.acquire.session import run_session
 from hybrid_handeye.drivers.errors import DriverError
 from hybrid_handeye.recordings.rig import parse_rig
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root: tests.support
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _look(eye, target, up=(0.0, 0.0, 1.0)) -> list:
-    from hybrid_handeye.calibrate.synthetic import look_at
+    from tests.support.synthetic import look_at
 
     return look_at(np.asarray(eye, float), np.asarray(target, float), up).tolist()
 

@@ -51,10 +51,10 @@ from hybrid_handeye import kinematics
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle import BundleOptions
 from hybrid_handeye.calibrate.pipeline import solve_image_level, solve_pose_level
-from hybrid_handeye.calibrate.synthetic import simulate
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from tests.support.robot_error import perturb_tcp  # noqa: E402
+from tests.support.synthetic import simulate  # noqa: E402
 
 
 def run_level(level_mm: float, trials: int, seed: int) -> dict:

@@ -15,7 +15,7 @@
   :class:`calibrate.posedata.PoseData`, no pixels): the AXB = YC residual of every sample.
 
 ``truth`` (simulations) is ``{camera: 4x4}``, an object with such a ``cameras`` mapping
-(``calibrate.synthetic.Truth``) or a :class:`CalibrationResult`; the report then lists every
+(the tests' ``tests.support.synthetic.Truth``) or a :class:`CalibrationResult`; the report then lists every
 camera's error against it next to the reported 1-sigma. Without ``truth``, the image-level
 report uses the ``true_pose`` of the dataset's simulated cameras (a recording of a simulated rig).
 """

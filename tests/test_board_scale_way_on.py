@@ -9,7 +9,8 @@ from hybrid_handeye.calibrate.bundle import bundle_adjust
 from hybrid_handeye.calibrate.errors import CalibrationInputError
 from hybrid_handeye.calibrate.pipeline import solve_image_level
 from hybrid_handeye.calibrate.solve_options import SolveOptions
-from hybrid_handeye.calibrate.synthetic import simulate
+
+from tests.support.synthetic import simulate
 
 
 def test_board_scale_refusal_offers_the_option_that_goes_on():

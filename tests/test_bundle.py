@@ -7,8 +7,9 @@ from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.board import object_points
 from hybrid_handeye.calibrate.bundle import bundle_adjust, project_normalized, project_points, solve_ax_xb
 from hybrid_handeye.calibrate.errors import CalibrationInputError, DegenerateDataError
-from hybrid_handeye.calibrate.synthetic import default_intrinsics, simulate
 from hybrid_handeye.recordings.rig import CameraIntrinsics
+
+from tests.support.synthetic import default_intrinsics, simulate
 
 
 def errors(res, truth, name):

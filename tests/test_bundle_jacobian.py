@@ -7,8 +7,9 @@ from hybrid_handeye.calibrate.board import object_points
 from hybrid_handeye.calibrate.bundle import BundleOptions
 from hybrid_handeye.calibrate.bundle.noise import NoiseLevels
 from hybrid_handeye.calibrate.bundle.problem import Problem, State
-from hybrid_handeye.calibrate.synthetic import default_intrinsics, simulate
 from hybrid_handeye.recordings.rig import CameraIntrinsics
+
+from tests.support.synthetic import default_intrinsics, simulate
 
 
 @pytest.mark.parametrize("eiv", [False, True], ids=["exact-arm", "arm-as-observation"])

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle import bundle_adjust
-from hybrid_handeye.calibrate.synthetic import simulate
+
+from tests.support.synthetic import simulate
 
 TRIALS = 60
 # the model's sigma is under test: no jackknife beside it, no intrinsics check (each costs extra solves)

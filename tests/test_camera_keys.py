@@ -95,7 +95,8 @@ def test_a_typo_of_another_drivers_key_says_whose_it_is():
 
 def test_every_shipped_rig_passes():
     from hybrid_handeye.acquire.demo import demo_rig
-    from hybrid_handeye.acquire.samples import sample_rig
+
+    from tests.support.samples import sample_rig
 
     for path in sorted((ROOT / "examples").glob("*.yaml")):
         check_camera_keys(yaml.safe_load(path.read_text()))

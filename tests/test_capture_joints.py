@@ -14,7 +14,8 @@ from hybrid_handeye.calibrate.capture_folder import load_capture_folder
 from hybrid_handeye.calibrate.dataset import LoadOptions
 from hybrid_handeye.calibrate.errors import CalibrationInputError
 from hybrid_handeye.calibrate.samples_csv import read_samples_csv
-from hybrid_handeye.calibrate.synthetic import simulate, write_capture_folder
+
+from tests.support.synthetic import simulate, write_capture_folder
 
 
 @pytest.fixture(scope="module")

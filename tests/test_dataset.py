@@ -11,7 +11,10 @@ from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.capture_folder import load_capture_folder
 from hybrid_handeye.calibrate.dataset import LoadOptions, dataset_from_session, load_dataset
 from hybrid_handeye.calibrate.errors import CalibrationInputError
-from hybrid_handeye.calibrate.synthetic import (
+from hybrid_handeye.recordings.model import CameraView, Detection, Sample, SessionMeta
+from hybrid_handeye.recordings.rig import BoardSpec, CameraIntrinsics
+
+from tests.support.synthetic import (
     board_texture,
     render_view,
     rig_dict,
@@ -19,8 +22,6 @@ from hybrid_handeye.calibrate.synthetic import (
     true_board_pose,
     write_capture_folder,
 )
-from hybrid_handeye.recordings.model import CameraView, Detection, Sample, SessionMeta
-from hybrid_handeye.recordings.rig import BoardSpec, CameraIntrinsics
 
 BOARD = BoardSpec(squares=(7, 5), square_length_m=0.04, marker_length_m=0.03)
 INTR = CameraIntrinsics((640, 480), np.array([[600.0, 0, 318], [0, 601.0, 242], [0, 0, 1]]),

@@ -8,9 +8,10 @@ import pytest
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.board import make_board, object_points
 from hybrid_handeye.calibrate.detect import detect_board, detect_views, estimate_pose, sharpness
-from hybrid_handeye.calibrate.synthetic import board_texture
 from hybrid_handeye.recordings.model import Detection
 from hybrid_handeye.recordings.rig import BoardSpec
+
+from tests.support.synthetic import board_texture
 
 K = np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]])
 PX = 40  # board-image pixels per square
@@ -133,8 +134,9 @@ def test_detect_views_parallel_matches_serial():
 def test_margin_bounded_refinement_removes_close_view_bias():
     """A close, tilted view: OpenCV's own ChArUco refinement window reaches the markers."""
     from hybrid_handeye.calibrate.bundle import project_points
-    from hybrid_handeye.calibrate.synthetic import render_view
     from hybrid_handeye.recordings.rig import CameraIntrinsics
+
+    from tests.support.synthetic import render_view
 
     spec = BoardSpec(squares=(9, 7), square_length_m=0.03, marker_length_m=0.022)
     intr = CameraIntrinsics((960, 720), np.array([[850.0, 0, 478], [0, 851.0, 362], [0, 0, 1]]), np.zeros(5))
@@ -212,8 +214,9 @@ def test_charuco_refinement_keeps_opencv_corners_where_they_were_right():
     """Distant boards (OpenCV's window stays clear of the markers): corners exactly as OpenCV
     refined them. Closer, tilted boards: never worse than OpenCV's, and clearly better close up."""
     from hybrid_handeye.calibrate.bundle import project_points
-    from hybrid_handeye.calibrate.synthetic import board_texture, render_view
     from hybrid_handeye.recordings.rig import CameraIntrinsics
+
+    from tests.support.synthetic import board_texture, render_view
 
     spec = BoardSpec(squares=(9, 7), square_length_m=0.03, marker_length_m=0.022)
     intr = CameraIntrinsics((960, 720), np.array([[850.0, 0, 478], [0, 851.0, 362], [0, 0, 1]]),

@@ -14,10 +14,11 @@ from hybrid_handeye.acquire.planner import BoardView, PlanSettings, plan_group, 
 from hybrid_handeye.acquire.session import Session
 from hybrid_handeye.calibrate.board import object_points
 from hybrid_handeye.calibrate.design import CameraModel, Design, arm_jacobian, pose_information
-from hybrid_handeye.calibrate.synthetic import look_at
 from hybrid_handeye.drivers.sim.example import example_rig
 from hybrid_handeye.recordings.reader import open_recording
 from hybrid_handeye.recordings.rig import BoardSpec, parse_rig
+
+from tests.support.synthetic import look_at
 
 BOARD = BoardSpec(type="charuco", squares=(7, 5), square_length_m=0.04, marker_length_m=0.03,
                   dictionary="DICT_5X5_100")

@@ -13,7 +13,8 @@ from hybrid_handeye.calibrate.bundle import bundle_adjust
 from hybrid_handeye.calibrate.bundle.kinematic import NAMES, KinematicAccuracy, arm_model
 from hybrid_handeye.calibrate.bundle.robot import _log_so3_batch
 from hybrid_handeye.calibrate.errors import CalibrationInputError
-from hybrid_handeye.calibrate.synthetic import simulate
+
+from tests.support.synthetic import simulate
 
 
 @pytest.fixture(scope="module")

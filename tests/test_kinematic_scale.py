@@ -10,7 +10,8 @@ from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle import bundle_adjust
 from hybrid_handeye.calibrate.bundle import kinematic_scale as ks
 from hybrid_handeye.calibrate.bundle.kinematic import KinematicAccuracy, arm_model
-from hybrid_handeye.calibrate.synthetic import simulate
+
+from tests.support.synthetic import simulate
 
 # ------------------------------------------------------------------------------- a linear Gaussian model
 M, N_GAUGE = 24, 8

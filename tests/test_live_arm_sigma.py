@@ -13,8 +13,9 @@ from hybrid_handeye.calibrate.bundle.kinematic import KinematicAccuracy, arm_mod
 from hybrid_handeye.calibrate.detect import estimate_pose
 from hybrid_handeye.calibrate.solvers import solve
 from hybrid_handeye.calibrate.solvers.arm_share import _Arm, arm_share, sensitivity
-from hybrid_handeye.calibrate.synthetic import simulate
 from hybrid_handeye.recordings.model import CameraView, Detection, Sample
+
+from tests.support.synthetic import simulate
 
 ERROR_MM = 0.75  # a factory-calibrated UR5's typical TCP error (the default accuracy's expectation)
 

@@ -17,9 +17,9 @@ from hybrid_handeye.calibrate.bundle.model_choice import (
     folds_of,
     predicted_misfit,
 )
-from hybrid_handeye.calibrate.synthetic import simulate
 
 from tests.support.robot_error import perturb_tcp
+from tests.support.synthetic import simulate
 
 OPTS = BundleOptions(empirical_sigma=False)
 
@@ -138,8 +138,9 @@ def test_the_choice_is_stated_in_the_result_and_intrinsics_off_are_still_named()
     from hybrid_handeye.calibrate.bundle.options import BundleOptions as BO
     from hybrid_handeye.calibrate.calibrate_cmd import summary
     from hybrid_handeye.calibrate.pipeline import solve_image_level
-    from hybrid_handeye.calibrate.synthetic import default_intrinsics
     from hybrid_handeye.recordings.rig import CameraIntrinsics
+
+    from tests.support.synthetic import default_intrinsics
 
     ds, _ = simulate(n_groups=3, per_group=8, noise_px=0.15, rng=3)
     intr = default_intrinsics()

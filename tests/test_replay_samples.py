@@ -1,5 +1,5 @@
 """Replay the shipped sample recordings (recordings/samples/*.mcap, made by the simulated rig
-with `python -m acquire.samples`) through the user's commands: inspect, then calibrate with
+with `python -m tests.support.samples`) through the user's commands: inspect, then calibrate with
 every method; the result must agree with the simulated truth the recording carries."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ SAMPLES = sorted((Path(__file__).resolve().parents[1] / "recordings" / "samples"
 
 
 def test_there_are_sample_recordings():
-    assert SAMPLES, "recordings/samples/ has no .mcap: run python -m acquire.samples"
+    assert SAMPLES, "recordings/samples/ has no .mcap: run python -m tests.support.samples"
 
 
 @pytest.mark.parametrize("path", SAMPLES, ids=lambda p: p.name)

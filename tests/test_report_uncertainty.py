@@ -13,7 +13,8 @@ from hybrid_handeye.calibrate import report, report_html
 from hybrid_handeye.calibrate.bundle.empirical import disagreement_warnings
 from hybrid_handeye.calibrate.pipeline import solve_image_level
 from hybrid_handeye.calibrate.result import CalibrationResult, CameraResult, write_calibration_yaml
-from hybrid_handeye.calibrate.synthetic import simulate
+
+from tests.support.synthetic import simulate
 
 
 def _section(page: str, key: str) -> str:

@@ -9,9 +9,9 @@ import pytest
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle import BundleOptions, bundle_adjust
 from hybrid_handeye.calibrate.calibrate_cmd import summary
-from hybrid_handeye.calibrate.synthetic import simulate
 
 from tests.support.robot_error import perturb_tcp
+from tests.support.synthetic import simulate
 
 SIG_T, SIG_R = 0.3e-3, np.radians(0.03)  # per axis
 

@@ -4,9 +4,9 @@ at zero robot error is the plain bundle adjustment's; one the data need is kept.
 import numpy as np
 import pytest
 from hybrid_handeye.calibrate.bundle import bundle_adjust
-from hybrid_handeye.calibrate.synthetic import simulate
 
 from tests.support.robot_error import perturb_tcp
+from tests.support.synthetic import simulate
 
 
 def _sigma_mm(res, n):

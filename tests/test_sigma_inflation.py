@@ -8,9 +8,9 @@ import pytest
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle import bundle_adjust
 from hybrid_handeye.calibrate.bundle.empirical import ALPHA, inflate, inflation_factors
-from hybrid_handeye.calibrate.synthetic import simulate
 
 from tests.support.robot_error import offset_tcp_per_group
+from tests.support.synthetic import simulate
 
 
 def _draws(S_true, K, n, rng):

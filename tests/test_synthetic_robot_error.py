@@ -8,8 +8,9 @@ import pytest
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.board import object_points
 from hybrid_handeye.calibrate.bundle import project_normalized
-from hybrid_handeye.calibrate.synthetic import simulate, true_board_pose
 from hybrid_handeye.kinematics import UR5
+
+from tests.support.synthetic import simulate, true_board_pose
 
 
 def _positions(poses: dict) -> np.ndarray:
@@ -81,7 +82,8 @@ def test_the_arm_is_repeatable_for_a_seed_and_differs_between_seeds():
 def test_a_factory_calibrated_controller_reports_through_its_own_table():
     from hybrid_handeye import kinematics
     from hybrid_handeye.calibrate.bundle.arm_models import choose_arm, consistency
-    from hybrid_handeye.calibrate.synthetic import ARM_MOUNT
+
+    from tests.support.synthetic import ARM_MOUNT
 
     kw = dict(rng=4, noise_rng=1, per_group=6, robot_error_mm=0.5, noise_px=0.0)
     plain, tp = simulate(**kw)

@@ -12,7 +12,8 @@ from hybrid_handeye.calibrate import validation as V
 from hybrid_handeye.calibrate.bundle import BundleOptions
 from hybrid_handeye.calibrate.errors import CalibrationInputError
 from hybrid_handeye.calibrate.pipeline import solve_image_level
-from hybrid_handeye.calibrate.synthetic import simulate
+
+from tests.support.synthetic import simulate
 
 
 def _solve(mount="static"):

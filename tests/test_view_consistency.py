@@ -3,9 +3,10 @@ chessboard numbered from the opposite corner, renumbered); consistent views are 
 
 import numpy as np
 import pytest
-from hybrid_handeye.calibrate.synthetic import simulate
 from hybrid_handeye.calibrate.view_consistency import check_views, consistency_warnings
 from hybrid_handeye.recordings.rig import BoardSpec
+
+from tests.support.synthetic import simulate
 
 SYMMETRIC = BoardSpec(type="chessboard", squares=(8, 6), square_length_m=0.03)  # 7 x 5 corners, 8 + 6 even
 

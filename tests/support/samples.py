@@ -1,4 +1,5 @@
-"""Regenerates the sample recordings in recordings/samples/: ``python -m hybrid_handeye.acquire.samples``.
+"""Regenerates the sample recordings in recordings/samples/: ``python -m tests.support.samples``
+(from the repository root; a developer tool, not installed).
 
 ``sim_2x10.mcap``: a guided session on the simulated rig (the contract's example rig at
 640x480, JPEG images), two board poses x ten arm moves, every view detected; its session
@@ -12,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-SAMPLES_DIR = Path(__file__).resolve().parents[1] / "recordings" / "samples"
+SAMPLES_DIR = Path(__file__).resolve().parents[2] / "recordings" / "samples"
 
 
 def sample_rig() -> dict:
@@ -39,7 +40,7 @@ def make_samples(out_dir: Path = SAMPLES_DIR, progress=print) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m hybrid_handeye.acquire.samples", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m tests.support.samples", description=__doc__.splitlines()[0])
     p.add_argument("--out-dir", type=Path, default=SAMPLES_DIR)
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
