@@ -50,31 +50,15 @@ def load_capture_folder(folder: str | Path, options: LoadOptions | None = None, 
     if not jobs:
         raise CalibrationInputError(f"{img_root} holds no images (.png, .jpg, .bmp) in camera folders "
                                     f"named after the rig's cameras ({', '.join(rig.cameras)}).")
-    warnings = []
-    for cam in rig.cameras:
-        if not any(j[0] == cam for j in jobs):
-            warnings.append(f"camera '{cam}' of {rig_path} has no images in {img_root / cam}; it is not calibrated "
-                            "(name the folder after the camera, or remove the camera from the rig file).")
     imaged = {j[1] for j in jobs}
-    orphans = sorted(set(samples) - imaged)
-    if orphans:
-        warnings.append(f"{len(orphans)} sample(s) of {folder / 'samples.csv'} have no image in any camera (sample "
-                        f"{_some(orphans)}); they are not used.")
-    warnings += _missing_images(jobs, imaged, img_root)
+    warnings = _folder_warnings(folder, rig, rig_path, samples, jobs, imaged)
     _refuse_damaged([(f, why) for f in (j[2] for j in jobs) if (why := image_damage(f))], img_root)
-    def size_check(path: Path, size) -> None:
-        cam = path.parent.name
-        w, h = rig.cameras[cam].intrinsics.size
-        if tuple(size) != (w, h):
-            raise CalibrationInputError(
-                f"image {path} is {size[0]}x{size[1]} pixels but camera '{cam}' has intrinsics for "
-                f"{w}x{h}; use images at the calibrated resolution or fix cameras.{cam}.intrinsics.size.")
 
     def loader(path: Path):
         img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if img is None:
             raise CalibrationInputError(f"image {path} cannot be read; replace it with a valid PNG, JPEG or BMP.")
-        size_check(path, (img.shape[1], img.shape[0]))
+        _size_check(rig, path, (img.shape[1], img.shape[0]))
         return img
 
     opts = options or LoadOptions()
@@ -84,7 +68,7 @@ def load_capture_folder(folder: str | Path, options: LoadOptions | None = None, 
                          loader=loader, on_done=_ticker(progress, len(jobs)), cache=cache,
                          key=lambda p: image_key(p.read_bytes()))
     for (_, _, f), r in zip(jobs, results):
-        size_check(f, r.image_size)  # views the cache held were not loaded
+        _size_check(rig, f, r.image_size)  # views the cache held were not loaded
     dets = [r.detection for r in results]
     if cache is not None:
         cache.save()
@@ -116,6 +100,30 @@ def load_capture_folder(folder: str | Path, options: LoadOptions | None = None, 
     return Dataset(board=rig.board, cameras=dict(rig.cameras), views=views, samples=samples, source=str(folder),
                    not_seen=not_seen, warnings=warnings, image_loader=image_loader, primary_detector=detector.primary,
                    joints={s: q for s, q in table.joints.items() if s in imaged}, robot=robot)
+
+
+def _folder_warnings(folder: Path, rig, rig_path: Path, samples, jobs, imaged: set[int]) -> list[str]:
+    """A camera of the rig without images, samples without any image, and missing images."""
+    img_root = folder / "images"
+    warnings = []
+    for cam in rig.cameras:
+        if not any(j[0] == cam for j in jobs):
+            warnings.append(f"camera '{cam}' of {rig_path} has no images in {img_root / cam}; it is not calibrated "
+                            "(name the folder after the camera, or remove the camera from the rig file).")
+    orphans = sorted(set(samples) - imaged)
+    if orphans:
+        warnings.append(f"{len(orphans)} sample(s) of {folder / 'samples.csv'} have no image in any camera (sample "
+                        f"{_some(orphans)}); they are not used.")
+    return warnings + _missing_images(jobs, imaged, img_root)
+
+
+def _size_check(rig, path: Path, size) -> None:
+    cam = path.parent.name
+    w, h = rig.cameras[cam].intrinsics.size
+    if tuple(size) != (w, h):
+        raise CalibrationInputError(
+            f"image {path} is {size[0]}x{size[1]} pixels but camera '{cam}' has intrinsics for "
+            f"{w}x{h}; use images at the calibrated resolution or fix cameras.{cam}.intrinsics.size.")
 
 
 def _image_jobs(img_root: Path, rig, rig_path: Path, samples) -> list[tuple[str, int, Path]]:

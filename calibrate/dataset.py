@@ -227,117 +227,137 @@ def dataset_from_session(meta, samples, source: str = "", options: LoadOptions |
     the recording holds. Views the acquisition rejected as blurred or with a high PnP
     reprojection error are left out unless ``use_rejected_views``.
     """
-    from hybrid_handeye.calibrate.detect import BoardDetector, detection_warnings
-    from hybrid_handeye.calibrate.detect_run import detect_all
-    from hybrid_handeye.recordings.detection_cache import image_key
-
     opts = options or LoadOptions()
-    min_corners, use_recorded_detections = opts.min_corners, opts.use_recorded_detections
     cache = _cache(source, opts) if source and Path(source).is_file() else None
-
     rig, cams = session_cameras(meta)
     _check_intrinsics(f"recording {source}", cams)
-    views: list[View] = []
-    table: dict[int, tuple[int, np.ndarray]] = {}
-    joints: dict[int, np.ndarray] = {}
+    got = _SessionViews(rig, cams, source, opts, cache, progress)
+    for smp in samples:
+        got.take(smp)
+    got.flush()
     warnings: list[str] = []
-    pending: list[tuple[str, int, int, np.ndarray, bytes]] = []
-    fallback = 0
-    rejected = 0
-    examples: dict[str, bytes] = {}  # one stored image per camera, to say why the board was never found
+    if cache is not None:
+        cache.save()
+        warnings += cache.notes
+    views = _consistent(got.views, cams, rig.board, warnings)
+    warnings += refused_warnings([w for w, _ in got.refused], [r for _, r in got.refused])
+    if not got.table:
+        raise NoSamplesError(f"recording {source} holds no samples; record a session with "
+                             "'handeye acquire' first.")
+    if not views and got.examples:
+        got.no_board()
+    primary = got.detection_warnings(warnings)
+    warnings += got.left_out_warnings()
+    not_seen = {c: len(got.table) - sum(1 for v in views if v.camera == c) for c in cams}
+    return Dataset(board=rig.board, cameras=cams, views=views, samples=got.table, source=source, not_seen=not_seen,
+                   warnings=warnings, image_loader=image_loader, primary_detector=primary, joints=got.joints,
+                   robot={**dict(getattr(meta, "robot", None) or {}), "rig": dict(rig.robot)})
 
-    undecodable: list[str] = []
-    detected: list = []  # every re-detection, for detection_warnings
-    refused: list[tuple[tuple[str, int], object]] = []
 
-    def size_check(cam: str, s: int, size) -> None:
-        w, h = cams[cam].intrinsics.size
+class _SessionViews:
+    """A recording's samples read into views: each stored image queued and re-detected CHUNK at a
+    time (or the recorded detection taken), with what was left out and why."""
+
+    def __init__(self, rig: Rig, cams: dict[str, CameraSpec], source: str, opts: LoadOptions, cache, progress):
+        self.rig, self.cams, self.source, self.opts, self.cache = rig, cams, source, opts, cache
+        self.tick = _ticker(progress, None)
+        self.views: list[View] = []
+        self.table: dict[int, tuple[int, np.ndarray]] = {}
+        self.joints: dict[int, np.ndarray] = {}
+        self.pending: list[tuple[str, int, int, np.ndarray, bytes]] = []
+        self.fallback = self.rejected = 0
+        self.examples: dict[str, bytes] = {}  # one stored image per camera, to say why the board was never found
+        self.undecodable: list[str] = []
+        self.detected: list = []  # every re-detection, for detection_warnings
+        self.refused: list[tuple[tuple[str, int], object]] = []
+
+    def take(self, smp) -> None:
+        opts = self.opts
+        A = np.asarray(smp.T_base_tcp, dtype=float)
+        s, g = int(smp.index), int(smp.group)
+        self.table[s] = (g, A)
+        self.joints[s] = np.asarray(smp.joints, dtype=float)
+        for cam, cv in smp.views.items():
+            if cam not in self.cams:
+                continue
+            if not opts.use_rejected_views and not cv.accepted and cv.reject_reason in ("blur", "high_reprojection"):
+                self.rejected += 1
+                continue
+            if not opts.use_recorded_detections and cv.image is not None:
+                self.examples.setdefault(cam, cv.image)
+                self.pending.append((cam, g, s, A, cv.image))
+                if len(self.pending) >= CHUNK:
+                    self.flush()
+                continue
+            if not opts.use_recorded_detections:
+                self.fallback += 1
+            _add(self.views, cam, g, s, A, cv.detection, opts.min_corners)
+
+    def size_check(self, cam: str, s: int, size) -> None:
+        w, h = self.cams[cam].intrinsics.size
         if tuple(size) != (w, h):
             raise CalibrationInputError(
-                f"recording {source}: the images of camera '{cam}' are {size[0]}x{size[1]} pixels (sample "
+                f"recording {self.source}: the images of camera '{cam}' are {size[0]}x{size[1]} pixels (sample "
                 f"{s}) but its intrinsics are for {w}x{h}; the intrinsics do not belong to these images. Record "
                 f"with the camera's calibrated resolution, or fix cameras.{cam}.intrinsics in the rig file.")
 
-    def decode(item):
+    def decode(self, item):
         import cv2
 
         cam, s, data = item
         img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
         if img is not None:
-            size_check(cam, s, (img.shape[1], img.shape[0]))
+            self.size_check(cam, s, (img.shape[1], img.shape[0]))
         return img
 
-    tick = _ticker(progress, None)
+    def flush(self) -> None:
+        from hybrid_handeye.calibrate.detect_run import detect_all
+        from hybrid_handeye.recordings.detection_cache import image_key
 
-    def flush():
-        if not pending:
+        if not self.pending:
             return
-        results = detect_all([(p[0], p[2], p[4]) for p in pending], rig.board, dict(opts.detector_params),
-                             workers=opts.workers, loader=decode, on_done=tick, cache=cache,
-                             key=lambda item: image_key(item[2]))
-        for (cam, g, s, A, _), r in zip(pending, results):
+        results = detect_all([(p[0], p[2], p[4]) for p in self.pending], self.rig.board,
+                             dict(self.opts.detector_params), workers=self.opts.workers, loader=self.decode,
+                             on_done=self.tick, cache=self.cache, key=lambda item: image_key(item[2]))
+        for (cam, g, s, A, _), r in zip(self.pending, results):
             if r.unreadable:
-                undecodable.append(f"{cam}/sample {s}")
+                self.undecodable.append(f"{cam}/sample {s}")
                 continue
-            size_check(cam, s, r.image_size)  # views the cache held were not decoded
-            detected.append(r.detection)
-            refused.append(((cam, s), r))
-            _add(views, cam, g, s, A, r.detection, min_corners)
-        pending.clear()
+            self.size_check(cam, s, r.image_size)  # views the cache held were not decoded
+            self.detected.append(r.detection)
+            self.refused.append(((cam, s), r))
+            _add(self.views, cam, g, s, A, r.detection, self.opts.min_corners)
+        self.pending.clear()
 
-    for smp in samples:
-        A = np.asarray(smp.T_base_tcp, dtype=float)
-        s, g = int(smp.index), int(smp.group)
-        table[s] = (g, A)
-        joints[s] = np.asarray(smp.joints, dtype=float)
-        for cam, cv in smp.views.items():
-            if cam not in cams:
-                continue
-            if not opts.use_rejected_views and not cv.accepted and cv.reject_reason in ("blur", "high_reprojection"):
-                rejected += 1
-                continue
-            if not use_recorded_detections and cv.image is not None:
-                examples.setdefault(cam, cv.image)
-                pending.append((cam, g, s, A, cv.image))
-                if len(pending) >= CHUNK:
-                    flush()
-                continue
-            if not use_recorded_detections:
-                fallback += 1
-            _add(views, cam, g, s, A, cv.detection, min_corners)
-    flush()
-    if cache is not None:
-        cache.save()
-        warnings += cache.notes
-    views = _consistent(views, cams, rig.board, warnings)
-    warnings += refused_warnings([w for w, _ in refused], [r for _, r in refused])
-    if not table:
-        raise NoSamplesError(f"recording {source} holds no samples; record a session with "
-                             "'handeye acquire' first.")
-    if not views and examples:
+    def no_board(self) -> None:
         import cv2
 
-        _no_board(f"the images of recording {source}", f"the recording's rig (rig_yaml of {source})", rig.board,
-                  [cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_GRAYSCALE) for b in examples.values()],
-                  min_corners)
-    primary = ""
-    if detected:
-        detector = BoardDetector(rig.board, dict(opts.detector_params))
-        warnings += detection_warnings(detected, detector, f"recording {source}")
-        primary = detector.primary
-    if undecodable:
-        warnings.append(f"{len(undecodable)} stored image(s) of {source} cannot be decoded (damaged) and "
-                        "were left out: "
-                        + ", ".join(undecodable[:10]) + (" ..." if len(undecodable) > 10 else ""))
-    if rejected:
-        warnings.append(f"{rejected} views the acquisition rejected (blur, high reprojection error) were left out; "
-                        "use --use-rejected-views to include them.")
-    if fallback:
-        warnings.append(f"{fallback} views had no stored image; their recorded detections were used.")
-    not_seen = {c: len(table) - sum(1 for v in views if v.camera == c) for c in cams}
-    return Dataset(board=rig.board, cameras=cams, views=views, samples=table, source=source, not_seen=not_seen,
-                   warnings=warnings, image_loader=image_loader, primary_detector=primary, joints=joints,
-                   robot={**dict(getattr(meta, "robot", None) or {}), "rig": dict(rig.robot)})
+        source = self.source
+        _no_board(f"the images of recording {source}", f"the recording's rig (rig_yaml of {source})", self.rig.board,
+                  [cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_GRAYSCALE) for b in self.examples.values()],
+                  self.opts.min_corners)
+
+    def detection_warnings(self, warnings: list[str]) -> str:
+        """The re-detections' warnings added to ``warnings``; returns the primary detector's name."""
+        from hybrid_handeye.calibrate.detect import BoardDetector, detection_warnings
+
+        if not self.detected:
+            return ""
+        detector = BoardDetector(self.rig.board, dict(self.opts.detector_params))
+        warnings += detection_warnings(self.detected, detector, f"recording {self.source}")
+        return detector.primary
+
+    def left_out_warnings(self) -> list[str]:
+        out, bad = [], self.undecodable
+        if bad:
+            out.append(f"{len(bad)} stored image(s) of {self.source} cannot be decoded (damaged) and were left out: "
+                       + ", ".join(bad[:10]) + (" ..." if len(bad) > 10 else ""))
+        if self.rejected:
+            out.append(f"{self.rejected} views the acquisition rejected (blur, high reprojection error) were left "
+                       "out; use --use-rejected-views to include them.")
+        if self.fallback:
+            out.append(f"{self.fallback} views had no stored image; their recorded detections were used.")
+        return out
 
 
 def _consistent(views: list[View], cameras, board: BoardSpec, warnings: list[str]) -> list[View]:

@@ -66,12 +66,27 @@ def _fmt(v, spec: str) -> str:
 
 
 def summary(rec, limit: int | None = MAX_PROBLEMS) -> str:
+    samples, events = rec.samples(load_images=False), rec.events
+    lines = _head(rec, samples, events) + _robot_and_board(rec.meta) + _cameras(rec.meta)
+    lines += _groups(rec, samples) + _detections(rec, samples, limit) + _events(events, limit)
+    statics = rec.static_transforms
+    if statics:
+        lines.append("static transforms")
+        for st in statics.values():
+            t = st.T_parent_child[:3, 3]
+            lines.append(f"  T_{st.parent}_{st.child}: translation [{', '.join(f'{v:.4f}' for v in t)}] m")
+    warnings = rec.warnings
+    shown = warning_lines(warnings, limit)
+    lines.append(f"warnings ({len(warnings)}{', summarised; --all lists each' if len(shown) < len(warnings) else ''})")
+    lines += ["  " + w for w in shown]
+    return "\n".join(lines)
+
+
+def _head(rec, samples, events) -> list[str]:
+    """The file, its format, whether it is finished, its time span, software and cached detections."""
     from hybrid_handeye.recordings import detection_cache  # numpy: not at the parser's start-up
-    from hybrid_handeye.recordings.model import group_number
 
     meta = rec.meta
-    samples = rec.samples(load_images=False)
-    events = rec.events
     size = rec.path.stat().st_size
     lines = [f"recording    {rec.path} ({size / 1e6:.1f} MB)" if size >= 100_000 else
              f"recording    {rec.path} ({size} bytes)"]
@@ -92,6 +107,10 @@ def summary(rec, limit: int | None = MAX_PROBLEMS) -> str:
         lines.append(f"time span    started {_utc(meta.start_time_ns)}, nothing recorded")
     lines.append(f"software     hybrid-handeye {meta.software_version}")
     lines.append(f"detections   cached: {detection_cache.describe(rec.path)}")
+    return lines
+
+
+def _robot_and_board(meta) -> list[str]:
     robot = meta.robot or {}
     rparts = [str(robot.get("model", "unknown model"))]
     if robot.get("controller_version"):
@@ -100,7 +119,6 @@ def summary(rec, limit: int | None = MAX_PROBLEMS) -> str:
         rparts.append(f"serial {robot['serial']}")
     if robot.get("tcp_offset") is not None:
         rparts.append("TCP offset [" + ", ".join(f"{float(v):.4g}" for v in robot["tcp_offset"]) + "] (m, rad)")
-    lines.append("robot        " + ", ".join(rparts))
     b = meta.board or {}
     board = f"{b.get('type', '?')} {'x'.join(str(v) for v in b.get('squares', []))} squares"
     if b.get("square_length_m"):
@@ -109,19 +127,24 @@ def summary(rec, limit: int | None = MAX_PROBLEMS) -> str:
         board += f", marker {1000 * float(b.get('marker_length_m', 0)):.1f} mm, {b.get('dictionary')}"
         if b.get("legacy_pattern"):
             board += ", legacy pattern"
-    lines.append("board        " + board)
+    return ["robot        " + ", ".join(rparts), "board        " + board]
 
+
+def _cameras(meta) -> list[str]:
     cam_rows = [["camera", "mount", "device", "size", "intrinsics"]]
     for name, c in meta.cameras.items():
         intr = (c or {}).get("intrinsics") or {}
         size = "x".join(str(v) for v in intr.get("size", [])) or "-"
         kind = f"fx {float(intr['K'][0][0]):.1f}, {len(intr.get('dist', []))} dist" if intr.get("K") else "none"
         cam_rows.append([name, str(c.get("mount", "?")), str(c.get("device_id", "-")), size, kind])
-    lines.append("cameras")
-    lines += _table(cam_rows)
+    return ["cameras", *_table(cam_rows)]
+
+
+def _groups(rec, samples) -> list[str]:
+    from hybrid_handeye.recordings.model import group_number
 
     groups = rec.groups()
-    lines.append(f"samples      {len(samples)} in {_n(len(groups), 'group')}")
+    lines = [f"samples      {len(samples)} in {_n(len(groups), 'group')}"]
     if groups:
         by_index = {s.index: s for s in samples}
         rows = [["group", "samples"] + [f"{c} ok/rejected/missing" for c in rec.cameras]]
@@ -134,8 +157,14 @@ def summary(rec, limit: int | None = MAX_PROBLEMS) -> str:
                 row.append(f"{ok}/{bad}/{len(views) - ok - bad}")
             rows.append(row)
         lines += _table(rows)
+    return lines
 
-    lines.append("detections per camera")
+
+def _detections(rec, samples, limit: int | None) -> list[str]:
+    """Per camera its views and their detections, then each missing or rejected view."""
+    from hybrid_handeye.recordings.model import group_number
+
+    lines = ["detections per camera"]
     rows = [["camera", "views", "accepted", "rejected", "missing", "mean corners", "mean rms px"]]
     problems = []
     for c in rec.cameras:
@@ -162,8 +191,13 @@ def summary(rec, limit: int | None = MAX_PROBLEMS) -> str:
     lines += ["  " + p for p in problems[:limit]]
     if limit is not None and len(problems) > limit:
         lines.append(f"  ... {len(problems) - limit} more (use --all)")
+    return lines
 
-    lines.append(f"events ({len(events)})")
+
+def _events(events, limit: int | None) -> list[str]:
+    from hybrid_handeye.recordings.model import group_number
+
+    lines = [f"events ({len(events)})"]
     ev_rows = []
     for e in events[:limit]:
         group = "-" if e.group is None else f"group {group_number(e.group)}"
@@ -172,17 +206,7 @@ def summary(rec, limit: int | None = MAX_PROBLEMS) -> str:
         lines += _table(ev_rows)
     if limit is not None and len(events) > limit:
         lines.append(f"  ... {len(events) - limit} more (use --all)")
-    statics = rec.static_transforms
-    if statics:
-        lines.append("static transforms")
-        for st in statics.values():
-            t = st.T_parent_child[:3, 3]
-            lines.append(f"  T_{st.parent}_{st.child}: translation [{', '.join(f'{v:.4f}' for v in t)}] m")
-    warnings = rec.warnings
-    shown = warning_lines(warnings, limit)
-    lines.append(f"warnings ({len(warnings)}{', summarised; --all lists each' if len(shown) < len(warnings) else ''})")
-    lines += ["  " + w for w in shown]
-    return "\n".join(lines)
+    return lines
 
 
 _DAMAGED = re.compile(r"the file is damaged in bytes (\d+)\.\.(\d+) of (\d+) \((.*?)\), but its end is intact")

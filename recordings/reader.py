@@ -280,31 +280,10 @@ class Recording:
                     warn(self._stopped_message("ends before the writer finished it", data_end))
                     break
                 except Exception as exc:
-                    why = f"({type(exc).__name__}: {exc})"
-                    if not self._ends_intact():
-                        warn(self._stopped_message(f"has a damaged or cut record at byte {start} {why}", data_end))
-                        break
-                    # A finished file corrupted later (disk, copy): its index says where the next
-                    # intact chunk starts; only the damaged chunk's sample is lost.
-                    state.damaged = True
-                    resume_at, summary_channels = self._next_chunk_after(start)
-                    size = self.path.stat().st_size
+                    resume_at = self._after_damage(start, f"({type(exc).__name__}: {exc})", data_end, state,
+                                                   pending, images, channels)
                     if resume_at is None:
-                        warn(f"the file is damaged at byte {start} of {size} {why}, but its end is intact: the "
-                             "writer finished it and the file was corrupted later (disk, copy or transfer). The "
-                             "samples before that point were read; use another copy of the recording if you have "
-                             "one." + RECOVER_ADVICE)
                         break
-                    warn(f"the file is damaged in bytes {start}..{resume_at} of {size} {why}, but its end is "
-                         "intact: the writer finished it and the file was corrupted later (disk, copy or "
-                         "transfer). The sample(s) stored there are lost; reading went on after the damage. Use "
-                         "another copy of the recording if you have one." + RECOVER_ADVICE)
-                    if pending:
-                        warn(f"sample {', '.join(str(i) for i in sorted(pending))} lost its views in the damaged "
-                             "bytes; it was dropped.")
-                    pending.clear()
-                    images.clear()
-                    channels.update(summary_channels)
                     f.seek(resume_at)
                     records = StreamReader(f, skip_magic=True, validate_crcs=True,
                                            record_size_limit=RECORD_SIZE_LIMIT).records
@@ -345,6 +324,38 @@ class Recording:
         self._last_pass = state
         if self._summary is None:
             self._summary = light
+
+    def _after_damage(self, start: int, why: str, data_end: bool, state: _Pass, pending: dict, images: dict,
+                      channels: dict) -> int | None:
+        """Where the pass goes on after the record at byte ``start`` failed to read (``why``), or
+        None to stop; says so in ``state.warnings``. A file cut short stops there; a finished file
+        corrupted later (disk, copy) goes on at the next intact chunk its index names, and only
+        the damaged chunk's sample is lost (``pending`` and ``images`` are dropped, ``channels``
+        completed from the summary)."""
+        warn = state.warnings.append
+        if not self._ends_intact():
+            warn(self._stopped_message(f"has a damaged or cut record at byte {start} {why}", data_end))
+            return None
+        state.damaged = True
+        resume_at, summary_channels = self._next_chunk_after(start)
+        size = self.path.stat().st_size
+        if resume_at is None:
+            warn(f"the file is damaged at byte {start} of {size} {why}, but its end is intact: the "
+                 "writer finished it and the file was corrupted later (disk, copy or transfer). The "
+                 "samples before that point were read; use another copy of the recording if you have "
+                 "one." + RECOVER_ADVICE)
+            return None
+        warn(f"the file is damaged in bytes {start}..{resume_at} of {size} {why}, but its end is "
+             "intact: the writer finished it and the file was corrupted later (disk, copy or "
+             "transfer). The sample(s) stored there are lost; reading went on after the damage. Use "
+             "another copy of the recording if you have one." + RECOVER_ADVICE)
+        if pending:
+            warn(f"sample {', '.join(str(i) for i in sorted(pending))} lost its views in the damaged "
+                 "bytes; it was dropped.")
+        pending.clear()
+        images.clear()
+        channels.update(summary_channels)
+        return resume_at
 
     def _stopped_message(self, what: str, data_end: bool) -> str:
         if data_end:

@@ -327,3 +327,35 @@ def test_format_checker_sees_a_second_writer(tmp_path):
                                   {"x": (("calibrate/second.py",), YAML_IO + CSV_IO + MCAP_WRITE + MCAP_READ)})
     assert _format_violations([(ROOT / "recordings/rig.py", "recordings/rig.py")]) == []
     assert _format_violations([(ROOT / "recordings/rig.py", "acquire/rig_copy.py")])  # the same code elsewhere
+
+
+
+MAX_FUNCTION_LINES = 80  # docs/ARCHITECTURE.md: no product function longer
+
+
+def _long_functions(files, root: Path = ROOT) -> list[str]:
+    """``path:line name (N lines)`` of every function (methods and nested ones too) over the limit."""
+    out = []
+    for f in files:
+        tree = ast.parse(f.read_text(encoding="utf-8"), filename=str(f))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                lines = node.end_lineno - node.lineno + 1
+                if lines > MAX_FUNCTION_LINES:
+                    out.append(f"{f.relative_to(root)}:{node.lineno} {node.name} ({lines} lines)")
+    return out
+
+
+def test_no_product_function_is_over_80_lines():
+    product = [f for f, rel in _all_sources() if rel.parts[0] not in ("tests", "benchmarks", "examples")]
+    assert len(product) > 100, "the product's sources were not found"
+    long = _long_functions(product)
+    assert not long, f"split these into stages (at most {MAX_FUNCTION_LINES} lines each):\n" + "\n".join(long)
+
+
+def test_function_length_checker_sees_a_long_function(tmp_path):
+    n = MAX_FUNCTION_LINES
+    fits = "def fits():\n" + "    x = 1\n" * (n - 2) + "    return x\n"  # n lines
+    long = "class C:\n    def long(self):\n" + "        x = 1\n" * (n - 1) + "        return x\n"  # n + 1
+    (tmp_path / "m.py").write_text(fits + "\n\n" + long)
+    assert _long_functions([tmp_path / "m.py"], tmp_path) == [f"m.py:{n + 4} long ({n + 1} lines)"]

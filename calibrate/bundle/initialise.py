@@ -169,20 +169,60 @@ def _pairs(idx: list[int], cap: int, rng) -> list[tuple[int, int]]:
 
 
 def initialise(dataset, opts, usable, intr, P_all, given, warnings) -> _Init:
-    views = dataset.views
-    mounts = {n: c.mount for n, c in dataset.cameras.items()}
-    pnp = _pnp_all(dataset, usable, intr, dataset.board)
-    view_ok = np.array([i in pnp for i in range(len(views))])
-    rng = np.random.default_rng(0)
-    by_cam: dict[str, list[int]] = {}
-    for i in pnp:
-        by_cam.setdefault(views[i].camera, []).append(i)
-    cams: dict[str, np.ndarray] = {n: np.asarray(T, float) for n, T in given.items() if n in by_cam}
-    boards: dict = {}
-    tool = opts.board_mount == "tool"
+    return _Initialiser(dataset, opts, usable, intr, given).run()
 
-    def closed_form(n):
-        X, k, rres = closed_form_fit(n, lambda A: A)
+
+class _Initialiser:
+    """The initial values: a PnP board pose per usable view; the closed form (AX = XB) for the
+    anchor camera of each connected part (``given`` poses are taken as they are); then board and
+    camera poses propagated through the groups the cameras share."""
+
+    def __init__(self, dataset, opts, usable, intr, given):
+        self.dataset, self.opts, self.intr = dataset, opts, intr
+        self.views = dataset.views
+        self.mounts = {n: c.mount for n, c in dataset.cameras.items()}
+        self.pnp = _pnp_all(dataset, usable, intr, dataset.board)
+        self.rng = np.random.default_rng(0)
+        self.by_cam: dict[str, list[int]] = {}
+        for i in self.pnp:
+            self.by_cam.setdefault(self.views[i].camera, []).append(i)
+        self.cams: dict[str, np.ndarray] = {n: np.asarray(T, float) for n, T in given.items() if n in self.by_cam}
+        self.boards: dict = {}
+        self.tool = opts.board_mount == "tool"
+
+    def run(self) -> _Init:
+        views, cams, boards, by_cam, tool = self.views, self.cams, self.boards, self.by_cam, self.tool
+        view_ok = np.array([i in self.pnp for i in range(len(views))])
+        anchor_mount = "fixed" if tool else "wrist"
+        order = sorted((n for n in by_cam if self.mounts[n] == anchor_mount), key=lambda n: -len(by_cam[n]))
+        if not cams and order:
+            cams[order[0]] = self.closed_form(order[0])
+        self.propagate()
+        for n in order:  # anchors of separate components (e.g. two wrist cameras, disjoint groups)
+            if n not in cams:
+                cams[n] = self.closed_form(n)
+                self.propagate()
+        missing = [n for n in by_cam if n not in cams]
+        if missing:
+            raise DegenerateDataError(
+                f"camera(s) {', '.join(missing)} never saw the board in a group that a "
+                f"{anchor_mount} camera also saw, so their pose cannot be tied to the robot; record groups in which "
+                f"both cameras see the board.")
+        init_warn = []
+        for i in range(len(views)):
+            if view_ok[i]:
+                key = "tool" if tool else views[i].group
+                if key not in boards:
+                    view_ok[i] = False
+        for n in self.dataset.cameras:
+            said = any(w.startswith(f"camera '{n}' ") for w in getattr(self.dataset, "warnings", []))  # no images
+            if n not in by_cam and not said:
+                init_warn.append(f"camera '{n}' never saw the board; it is not calibrated.")
+        return _Init(State(cams, boards, dict(self.intr)), view_ok, init_warn)
+
+    def closed_form(self, n):
+        opts, dataset = self.opts, self.dataset
+        X, k, rres = self.closed_form_fit(n, lambda A: A)
         lo, hi = (0.5, 2.0) if opts.refine_intrinsics else (0.9, 1.1)  # intrinsics to be refined bias k
         bad_scale = opts.check_board_scale and np.isfinite(k) and not lo < k < hi
         # wrong intrinsics bias PnP rotations too (2 % focal, 6 px centre: ~3 degrees), so a looser bound
@@ -190,7 +230,7 @@ def initialise(dataset, opts, usable, intr, P_all, given, warnings) -> _Init:
         max_misfit = ROTATION_MISFIT_DEG * (3.0 if opts.refine_intrinsics else 1.0)
         bad_rot = rres > np.radians(max_misfit)
         if bad_scale or bad_rot:
-            hint = _convention_hint(lambda f: closed_form_fit(n, f), lo, hi, max_misfit)
+            hint = _convention_hint(lambda f: self.closed_form_fit(n, f), lo, hi, max_misfit)
             if hint:
                 raise CalibrationInputError(f"camera '{n}': the arm poses and the camera's views of the board do not "
                                             f"fit each other as they are, but they do if {hint}")
@@ -204,8 +244,9 @@ def initialise(dataset, opts, usable, intr, P_all, given, warnings) -> _Init:
                 "(K, dist in the rig file; --refine-intrinsics refines them).")
         return X
 
-    def closed_form_fit(n, convert):
-        idx = by_cam[n]
+    def closed_form_fit(self, n, convert):
+        views, pnp, tool = self.views, self.pnp, self.tool
+        idx = self.by_cam[n]
         A_rel, B_rel = [], []
         if tool:
             groups = {0: idx}
@@ -214,7 +255,7 @@ def initialise(dataset, opts, usable, intr, P_all, given, warnings) -> _Init:
             for i in idx:
                 groups.setdefault(views[i].group, []).append(i)
         for members in groups.values():
-            for i, j in _pairs(members, 3000 if tool else 200, rng):
+            for i, j in _pairs(members, 3000 if tool else 200, self.rng):
                 Ai, Aj = convert(views[i].T_base_tcp), convert(views[j].T_base_tcp)
                 if tool:
                     A_rel.append(Aj @ tf.inv_T(Ai))
@@ -226,69 +267,52 @@ def initialise(dataset, opts, usable, intr, P_all, given, warnings) -> _Init:
                                       "arm poses per board position.")
         return solve_ax_xb(np.asarray(A_rel), np.asarray(B_rel), f"camera '{n}'", return_scale=True)
 
-    anchor_mount = "fixed" if tool else "wrist"
-    order = sorted((n for n in by_cam if mounts[n] == anchor_mount), key=lambda n: -len(by_cam[n]))
-    if not cams and order:
-        cams[order[0]] = closed_form(order[0])
-
-    def propagate():
+    def propagate(self) -> None:
+        """Board poses from the posed cameras, camera poses from the posed boards, until nothing new."""
         changed = True
         while changed:
-            changed = False
-            est: dict = {}
-            for n, T in cams.items():
-                for i in by_cam.get(n, []):
-                    v = views[i]
-                    if tool:
-                        est.setdefault("tool", []).append(tf.inv_T(v.T_base_tcp) @ T @ pnp[i])
-                    elif mounts[n] == "wrist":
-                        est.setdefault(v.group, []).append(v.T_base_tcp @ T @ pnp[i])
-                    else:
-                        est.setdefault(v.group, []).append(T @ pnp[i])
-            for k, Ts in est.items():
-                if k not in boards:
-                    boards[k] = _mean_pose(Ts)
-                    changed = True
-            for n, idx in by_cam.items():
-                if n in cams:
-                    continue
-                Ts = []
-                for i in idx:
-                    v = views[i]
-                    key = "tool" if tool else v.group
-                    if key not in boards:
-                        continue
-                    Tb = boards[key]
-                    if tool:
-                        Ts.append(v.T_base_tcp @ Tb @ tf.inv_T(pnp[i]))
-                    elif mounts[n] == "wrist":
-                        Ts.append(tf.inv_T(v.T_base_tcp) @ Tb @ tf.inv_T(pnp[i]))
-                    else:
-                        Ts.append(Tb @ tf.inv_T(pnp[i]))
-                if Ts:
-                    cams[n] = _mean_pose(Ts)
-                    changed = True
+            changed = self._boards_from_cameras() | self._cameras_from_boards()
 
-    propagate()
-    for n in order:  # anchors of separate components (e.g. two wrist cameras, disjoint groups)
-        if n not in cams:
-            cams[n] = closed_form(n)
-            propagate()
-    missing = [n for n in by_cam if n not in cams]
-    if missing:
-        raise DegenerateDataError(
-            f"camera(s) {', '.join(missing)} never saw the board in a group that a "
-            f"{anchor_mount} camera also saw, so their pose cannot be tied to the robot; record groups in which "
-            f"both cameras see the board.")
-    init_warn = []
-    for i in range(len(views)):
-        if view_ok[i]:
-            key = "tool" if tool else views[i].group
-            if key not in boards:
-                view_ok[i] = False
-    for n in dataset.cameras:
-        said = any(w.startswith(f"camera '{n}' ") for w in getattr(dataset, "warnings", []))  # e.g. no images
-        if n not in by_cam and not said:
-            init_warn.append(f"camera '{n}' never saw the board; it is not calibrated.")
-    return _Init(State(cams, boards, dict(intr)), view_ok, init_warn)
+    def _boards_from_cameras(self) -> bool:
+        views, pnp, tool, mounts = self.views, self.pnp, self.tool, self.mounts
+        est: dict = {}
+        for n, T in self.cams.items():
+            for i in self.by_cam.get(n, []):
+                v = views[i]
+                if tool:
+                    est.setdefault("tool", []).append(tf.inv_T(v.T_base_tcp) @ T @ pnp[i])
+                elif mounts[n] == "wrist":
+                    est.setdefault(v.group, []).append(v.T_base_tcp @ T @ pnp[i])
+                else:
+                    est.setdefault(v.group, []).append(T @ pnp[i])
+        changed = False
+        for k, Ts in est.items():
+            if k not in self.boards:
+                self.boards[k] = _mean_pose(Ts)
+                changed = True
+        return changed
+
+    def _cameras_from_boards(self) -> bool:
+        views, pnp, tool, mounts, boards = self.views, self.pnp, self.tool, self.mounts, self.boards
+        changed = False
+        for n, idx in self.by_cam.items():
+            if n in self.cams:
+                continue
+            Ts = []
+            for i in idx:
+                v = views[i]
+                key = "tool" if tool else v.group
+                if key not in boards:
+                    continue
+                Tb = boards[key]
+                if tool:
+                    Ts.append(v.T_base_tcp @ Tb @ tf.inv_T(pnp[i]))
+                elif mounts[n] == "wrist":
+                    Ts.append(tf.inv_T(v.T_base_tcp) @ Tb @ tf.inv_T(pnp[i]))
+                else:
+                    Ts.append(Tb @ tf.inv_T(pnp[i]))
+            if Ts:
+                self.cams[n] = _mean_pose(Ts)
+                changed = True
+        return changed
 

@@ -63,15 +63,29 @@ class Problem(KinematicTerms):
         self.opts = opts
         self.noise = noise
         self.scale = float(scale)
-        keep = keep or {}
         views = dataset.views
         self.cam_names = sorted({views[i].camera for i in np.nonzero(active)[0]})
         self.mounts = {n: dataset.cameras[n].mount for n in self.cam_names}
         tool = opts.board_mount == "tool"
         self.board_keys = ["tool"] if tool else sorted({views[i].group for i in np.nonzero(active)[0]})
+        self.view_idx = np.nonzero(active)[0]
+        vs, kind = self._observations(dataset, keep or {}, P_all)
+        self.eiv = noise is not None
+        self._tcp_poses(state, vs, kind)
+        self.M = len(self.P)
+        self.cam_rows = [np.nonzero(self.ci == k)[0] for k in range(len(self.cam_names))]
+        self._layout(state)
+        self._blocks()
+        self.state = state
+        self._kin_init(dataset, state)
+
+    def _observations(self, dataset, keep: dict, P_all: np.ndarray) -> tuple[list[int], list[int]]:
+        """One row per observed corner (its camera, board, view, board point, pixel); returns each
+        local view's sample and kind."""
+        views = dataset.views
+        tool = self.opts.board_mount == "tool"
         cidx = {n: k for k, n in enumerate(self.cam_names)}
         bidx = {k: j for j, k in enumerate(self.board_keys)}
-        self.view_idx = np.nonzero(active)[0]
         ci, bi, vi, P, uv, local_idx, cid = [], [], [], [], [], [], []
         Mb, nb, kind, vs = [], [], [], []
         for local, i in enumerate(self.view_idx):
@@ -105,7 +119,9 @@ class Problem(KinematicTerms):
         self.view_kind = np.asarray(kind)  # per local view: 0 fixed camera, static board; 1 wrist; 2 board on tool
         self.view_sample = np.asarray(vs)
         self.A_view = np.array([views[i].T_base_tcp for i in self.view_idx])
-        self.eiv = noise is not None
+        return vs, kind
+
+    def _tcp_poses(self, state: State, vs: list[int], kind: list[int]) -> None:
         # errors in variables: the samples whose views depend on the arm's pose get a tcp block
         self.tcp_samples = sorted({s for s, k in zip(vs, kind) if k}) if self.eiv else []
         self.A_tcp = {s: self.A_view[list(vs).index(s)] for s in self.tcp_samples}
@@ -114,10 +130,10 @@ class Problem(KinematicTerms):
             state.tcp.setdefault(s_, self.A_tcp[s_].copy())
         tix = {s_: j for j, s_ in enumerate(self.tcp_samples)}
         self.view_tcp = np.array([tix.get(s_, -1) if k else -1 for s_, k in zip(vs, kind)], dtype=int)
-        self.M = len(self.P)
-        self.cam_rows = [np.nonzero(self.ci == k)[0] for k in range(len(self.cam_names))]
-        # parameter layout
-        self.refine = opts.refine_intrinsics
+
+    def _layout(self, state: State) -> None:
+        """The parameter layout: cameras, intrinsics, board poses, tcp poses (each block's offset)."""
+        self.refine = self.opts.refine_intrinsics
         self.n_dist = {n: min(len(state.intr[n].dist), N_REFINED_DIST) for n in self.cam_names}
         off = 0
         self.cam_off, self.board_off, self.intr_off = {}, {}, {}
@@ -140,7 +156,9 @@ class Problem(KinematicTerms):
             self.tcp_off[s_] = off
             off += 6
         self.n_params = off
-        # blocks of observations sharing one column set: (camera, board[, tcp pose])
+
+    def _blocks(self) -> None:
+        """The blocks of observations sharing one column set: (camera, board[, tcp pose])."""
         ot = self.view_tcp[self.vi] + 1
         keys = (self.ci * len(self.board_keys) + self.bi) * (len(self.tcp_samples) + 1) + ot
         order = np.argsort(keys, kind="stable")
@@ -160,8 +178,6 @@ class Problem(KinematicTerms):
                 o = self.tcp_off[self.tcp_samples[t1 - 1]]
                 cols += list(range(o, o + 6))
             self.blocks.append((rows, np.array(cols), c))
-        self.state = state
-        self._kin_init(dataset, state)
 
     # -- evaluation
     def _geometry(self, st: State):

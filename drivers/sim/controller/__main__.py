@@ -172,7 +172,7 @@ def _load_source(spec: str | None, sim: bool, perfect: bool = False, rig: str | 
     return obj
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m hybrid_handeye.drivers.sim.controller",
                                 description="Loopback UR controller (RTDE + dashboard) on 127.0.0.1.")
     p.add_argument("--host", default=HOST, help="loopback address to listen on (127.x.y.z)")
@@ -204,7 +204,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lenient", action="store_true",
                    help="the simulated arm's own turn limits and a dead stop instead of a controller's moveL "
                         "v/a for the turn and stopL's deceleration")
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     if args.rig and (args.perfect_robot or args.source):
         print("--rig takes the arm from the rig file: give its error as robot.sim.kinematic_error / reading_noise "
               "(null for a perfect arm) instead of --perfect-robot or --source", file=sys.stderr)
@@ -235,7 +239,16 @@ def main(argv: list[str] | None = None) -> int:
           "power off|on|release, slider F, refuse N, hold REGISTER, script_stop, program, "
           "pose x y z rx ry rz, q q1..q6, move x y z rx ry rz [v a] (--sim), targets, after N COMMAND, stats, "
           "quit", flush=True)
-    deadline = time.monotonic() + args.duration if args.duration > 0 else None
+    _serve_stdin(server, args.duration)
+    if args.stdin_control:
+        print("ok", flush=True)
+    return 0
+
+
+def _serve_stdin(server, duration: float) -> None:
+    """Answer the commands on stdin until quit, end of input, Ctrl-C or ``duration`` seconds (0:
+    no limit); then stop the server."""
+    deadline = time.monotonic() + duration if duration > 0 else None
     try:
         while deadline is None or time.monotonic() < deadline:
             wait = 0.5 if deadline is None else max(0.0, min(0.5, deadline - time.monotonic()))
@@ -254,9 +267,6 @@ def main(argv: list[str] | None = None) -> int:
         pass
     finally:
         server.stop()
-    if args.stdin_control:
-        print("ok", flush=True)
-    return 0
 
 
 if __name__ == "__main__":
