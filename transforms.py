@@ -54,43 +54,29 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + a * K + b * K2
 
 
+NEAR_PI = 0.1  # rad: closer to a half turn, log_so3 takes the rotation vector from the quaternion
+
+
 def log_so3(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix (matrices) -> rotation vector(s) with angle in [0, pi]; stable near 0 and pi.
-    Vectorised: only angles within 1e-4 rad of pi go through a per-matrix branch."""
+    """Rotation matrix (matrices) -> rotation vector(s) with angle in [0, pi]; accurate to ~1e-16
+    near 0 and near pi. Vectorised. Within :data:`NEAR_PI` of a half turn the antisymmetric part
+    (2 sin(theta) n) has lost its digits, so there the vector comes from the quaternion
+    (:func:`quat_from_matrix`: the axis from the symmetric part, accurate at any angle)."""
     R = np.asarray(R, dtype=float)
     v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
     cos_t = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
     theta = np.arctan2(0.5 * np.linalg.norm(v, axis=-1), cos_t)
     small = theta < 1e-6
-    near_pi = ~small & ~(np.pi - theta > 1e-4)
+    near_pi = ~small & ~(np.pi - theta > NEAR_PI)
     sin_t = np.sin(np.where(small | near_pi, 1.0, theta))
     out = v * np.where(small, 0.5 * (1.0 + theta**2 / 6.0), theta / (2.0 * sin_t))[..., None]
     if np.any(near_pi):
         flat, mask = out.reshape(-1, 3), near_pi.reshape(-1)
-        flat[mask] = [_log_so3_one(M) for M in R.reshape(-1, 3, 3)[mask]]
+        q = quat_from_matrix(R.reshape(-1, 3, 3)[mask])
+        n = np.linalg.norm(q[:, :3], axis=1)  # ~1 near pi
+        flat[mask] = q[:, :3] * (2.0 * np.arctan2(n, q[:, 3]) / n)[:, None]
         out = flat.reshape(out.shape)
     return out
-
-
-def _log_so3_one(R: np.ndarray) -> np.ndarray:
-    cos_t = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    sin_t = 0.5 * np.linalg.norm(v)
-    theta = np.arctan2(sin_t, cos_t)
-    if theta < 1e-6:
-        return 0.5 * v * (1.0 + theta**2 / 6.0)
-    if np.pi - theta > 1e-4:
-        return theta / (2.0 * np.sin(theta)) * v
-    # Near pi: R ~ 2 n n^T - I (+ small antisymmetric part). Take the axis from the largest
-    # diagonal term of the symmetric part, then fix its sign with the antisymmetric part.
-    S = 0.5 * (R + R.T)
-    B = (S + np.eye(3)) / (1.0 - cos_t) if cos_t > -1.0 else (S + np.eye(3)) / 2.0
-    k = int(np.argmax(np.diag(B)))
-    n = B[:, k] / np.sqrt(max(B[k, k], _EPS))
-    n /= np.linalg.norm(n)
-    if np.dot(n, v) < 0:
-        n = -n
-    return theta * n
 
 
 def rotation_angle(R: np.ndarray) -> float | np.ndarray:
@@ -154,23 +140,33 @@ def average_rotations(Rs: np.ndarray, weights: np.ndarray | None = None, iterati
 
 # ---------------------------------------------------------------- conversions ----------------------------
 def quat_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix -> unit quaternion ``[x, y, z, w]`` with ``w >= 0``."""
+    """Rotation matrix (matrices) -> unit quaternion(s) ``[x, y, z, w]`` with ``w >= 0``.
+    Vectorised; each from the largest of ``w, x, y, z`` (Shepperd's choice: accurate at any angle)."""
     R = np.asarray(R, dtype=float)
-    tr = np.trace(R)
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = np.array([(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s])
-    else:
-        i = int(np.argmax(np.diag(R)))
+    flat = R.reshape(-1, 3, 3)
+    tr = np.trace(flat, axis1=1, axis2=2)
+    choice = np.argmax(np.stack([flat[:, 0, 0], flat[:, 1, 1], flat[:, 2, 2], tr], axis=1), axis=1)
+    q = np.empty((len(flat), 4))
+    m = choice == 3
+    if np.any(m):
+        Rm = flat[m]
+        s = 2.0 * np.sqrt(tr[m] + 1.0)
+        q[m] = np.stack([(Rm[:, 2, 1] - Rm[:, 1, 2]) / s, (Rm[:, 0, 2] - Rm[:, 2, 0]) / s,
+                         (Rm[:, 1, 0] - Rm[:, 0, 1]) / s, 0.25 * s], axis=1)
+    for i in range(3):
+        m = choice == i
+        if not np.any(m):
+            continue
         j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * np.sqrt(max(1.0 + R[i, i] - R[j, j] - R[k, k], _EPS))
-        q = np.empty(4)
-        q[i] = 0.25 * s
-        q[j] = (R[j, i] + R[i, j]) / s
-        q[k] = (R[k, i] + R[i, k]) / s
-        q[3] = (R[k, j] - R[j, k]) / s
-    q /= np.linalg.norm(q)
-    return q if q[3] >= 0 else -q
+        Rm = flat[m]
+        s = 2.0 * np.sqrt(np.maximum(1.0 + Rm[:, i, i] - Rm[:, j, j] - Rm[:, k, k], _EPS))
+        q[m, i] = 0.25 * s
+        q[m, j] = (Rm[:, j, i] + Rm[:, i, j]) / s
+        q[m, k] = (Rm[:, k, i] + Rm[:, i, k]) / s
+        q[m, 3] = (Rm[:, k, j] - Rm[:, j, k]) / s
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 3] < 0] *= -1.0
+    return q.reshape(R.shape[:-2] + (4,))
 
 
 def matrix_from_quat(q: np.ndarray) -> np.ndarray:

@@ -12,6 +12,7 @@ import json
 import re
 
 import numpy as np
+from hybrid_handeye import transforms as tf
 
 FORMAT_VERSION = 1  # bump when a reader of the previous version could misread a file
 PROFILE = "handeye"  # MCAP header profile of every recording this package writes
@@ -46,28 +47,22 @@ REJECT_REASONS = ("too_few_corners", "high_reprojection", "blur", "not_seen", "p
 
 
 def pose_to_dict(T: np.ndarray) -> dict:
-    """A 4x4 rigid transform as {translation_m, rotation_vector, quaternion_xyzw}. The rotation
-    vector goes through scipy's quaternion-based conversion: a file's pose comes back to 1e-15
-    (transforms.log_so3's formula loses ~1e-12 near a half turn, common for a tool pointing down)."""
-    from scipy.spatial.transform import Rotation
-
+    """A 4x4 rigid transform as {translation_m, rotation_vector, quaternion_xyzw} (transforms.log_so3
+    and quat_from_matrix: a file's pose comes back to ~1e-15, a half turn included)."""
     T = np.asarray(T, dtype=float)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise ValueError(f"a pose must be a finite 4x4 matrix, got shape {T.shape}")
-    r = Rotation.from_matrix(T[:3, :3])
     return {
         "translation_m": [float(v) for v in T[:3, 3]],
-        "rotation_vector": [float(v) for v in r.as_rotvec()],
-        "quaternion_xyzw": [float(v) for v in r.as_quat()],
+        "rotation_vector": [float(v) for v in tf.log_so3(T[:3, :3])],
+        "quaternion_xyzw": [float(v) for v in tf.quat_from_matrix(T[:3, :3])],
     }
 
 
 def pose_from_dict(d: dict) -> np.ndarray:
     """Inverse of :func:`pose_to_dict` (uses the rotation vector; the quaternion is a copy)."""
-    from scipy.spatial.transform import Rotation
-
     T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(np.asarray(d["rotation_vector"], dtype=float)).as_matrix()
+    T[:3, :3] = tf.exp_so3(np.asarray(d["rotation_vector"], dtype=float))
     T[:3, 3] = np.asarray(d["translation_m"], dtype=float)
     return T
 

@@ -38,6 +38,32 @@ def test_log_near_pi(eps):
         assert np.isclose(np.linalg.norm(w2), np.pi - eps, atol=1e-8)
 
 
+def test_log_is_accurate_to_the_last_digits_near_pi():
+    """Against scipy's quaternion-based conversion: within 2e-15 at any distance from a half turn
+    (the antisymmetric part's formula lost up to 5e-9 at pi - 1e-4)."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(4)
+    for eps in (1e-1, 3e-2, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-8, 1e-12, 0.0):
+        n = rng.normal(size=(100, 3))
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        R = Rotation.from_rotvec((np.pi - eps) * n).as_matrix()
+        err = np.abs(tf.log_so3(R) - Rotation.from_matrix(R).as_rotvec())
+        if eps == 0.0:  # at pi exactly, n and -n are the same rotation
+            err = np.minimum(err, np.abs(tf.log_so3(R) + Rotation.from_matrix(R).as_rotvec()))
+        assert err.max() < 2e-15, (eps, err.max())
+
+
+def test_vectorised_quaternion_matches_single():
+    rng = np.random.default_rng(5)
+    Rs = np.array([_rand_R(rng) for _ in range(40)] + [tf.exp_so3([np.pi, 0, 0]), np.eye(3)])
+    Q = tf.quat_from_matrix(Rs)
+    assert Q.shape == (42, 4) and np.all(Q[:, 3] >= 0)
+    for R, q in zip(Rs, Q):
+        assert np.array_equal(tf.quat_from_matrix(R), q)
+        assert np.allclose(tf.matrix_from_quat(q), R, atol=1e-12)
+
+
 def test_identity_and_small():
     assert np.allclose(tf.exp_so3(np.zeros(3)), np.eye(3))
     assert np.allclose(tf.log_so3(np.eye(3)), 0)
