@@ -2,7 +2,7 @@
 variables) against the pose-level maximum likelihood on the same data, and its 1-sigma against
 the Monte Carlo spread.
 
-Rig: 5 groups x 10 samples, wrist + fixed camera, 0.3 px corners (calibrate.synthetic); the
+Rig: 5 groups x 10 samples, wrist + fixed camera, 0.3 px corners (tests/support/synthetic.py); the
 views are projected from the true arm poses, the reported T_base_tcp of every sample carries
 random error (per axis: ``level`` mm and ``level x 0.1`` degrees). Per level, ``--trials`` draws
 of pixel and robot noise on one geometry. Printed per camera: RMS error against the truth of
@@ -14,7 +14,7 @@ model, the lowest eiv/ml any unbiased estimator can reach on these images); the 
 1-sigma / the Monte Carlo RMS error (target 0.8-1.2).
 
 A second table: the robot's KINEMATIC error (a perturbed arm whose reported poses are nominal
-forward kinematics, calibrate.synthetic's ``robot_error_mm``: the error is pose-dependent and
+forward kinematics, tests/support/synthetic.py's ``robot_error_mm``: the error is pose-dependent and
 the same in every session), one arm drawn per trial. Per level and ``--kinematics`` mode (off:
 the arm's poses as independent observations only; consider: the DH prior in the 1-sigma;
 estimate: DH corrections solved for, with the scale of their prior estimated from the data): the
