@@ -32,7 +32,7 @@ def test_calibrate_into_a_folder_with_an_earlier_result_exits_2_and_changes_noth
     assert main(["calibrate", str(csv), "--out", str(out), "--method", "closed-form"]) == 2
     err = " ".join(capsys.readouterr().err.split())
     assert f"--out {out} already holds an earlier result" in err and "--force" in err and "calibration.yaml" in err
-    assert _tree(out) == before and _method(out) == "auto"
+    assert _tree(out) == before and _method(out) == "ml"  # auto on a pose table: the pose-level ML
 
 
 def test_force_replaces_the_result_and_leaves_the_users_own_files(csv, tmp_path):
@@ -55,7 +55,7 @@ def test_a_no_report_run_leaves_no_older_report_or_export_beside_the_new_result(
     out = tmp_path / "out"
     assert main(["calibrate", str(csv), "--out", str(out)]) == 0
     assert (out / "report.html").exists() and (out / "ros2_static_tf.sh").exists() and (out / "report_files").is_dir()
-    assert _method(out) == "auto"
+    assert _method(out) == "ml"
     (out / "notes.txt").write_text("mine")
     capsys.readouterr()
     assert main(["calibrate", str(csv), "--out", str(out), "--method", "closed-form", "--no-report", "--force"]) == 0
@@ -108,7 +108,7 @@ def test_an_interrupted_report_leaves_the_older_result_whole(csv, tmp_path, monk
     monkeypatch.setattr(report, "write_pose_report", interrupted)
     assert main(["calibrate", str(csv), "--out", str(out), "--method", "closed-form", "--force"]) == 130
     after = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
-    assert after == before and _method(out) == "auto"
+    assert after == before and _method(out) == "ml"
     assert not list(out.glob(STAGE_PREFIX + "*"))
 
 
