@@ -25,6 +25,7 @@ from hybrid_handeye.recordings import rosbag
 from hybrid_handeye.recordings.rig import BagRig, CameraSpec, load_bag_rig
 from hybrid_handeye.recordings.still import Selection, StillRule, pick_images, still_periods
 
+LEVER_M = 1.0  # a wrist camera is within this of the tool frame's origin (the AX = XB distance test)
 FRAME_SUFFIXES = ("_camera_optical_frame", "_optical_frame", "_camera_frame", "_camera_link", "_frame", "_link")
 
 
@@ -350,16 +351,32 @@ def _moved(s: int, A, B, wrist, fixed, bag: BagOptions) -> str:
             return ""
     for cam in wrist:
         if (cam, s) in B and (cam, s - 1) in B:
-            # AX = XB between the two samples: both motions have the same rotation angle and the same
-            # translation along their rotation axis when the board stood still
-            Ar = tf.inv_T(A[s - 1]) @ A[s]
-            Br = B[(cam, s - 1)] @ tf.inv_T(B[(cam, s)])
-            (aa, pa), (ab, pb) = _screw(Ar), _screw(Br)
-            d_ang, d_pitch = abs(np.degrees(aa - ab)), abs(pa - pb) * 1e3
-            if d_ang > bag.board_moved_deg or d_pitch > bag.board_moved_mm:
-                return (f"camera '{cam}' moved {np.degrees(ab):.2f} deg while the arm turned {np.degrees(aa):.2f} deg "
-                        f"(screw translations {pb * 1e3:.1f} and {pa * 1e3:.1f} mm)")
-            return ""
+            why = wrist_motion_disagrees(tf.inv_T(A[s - 1]) @ A[s], B[(cam, s - 1)] @ tf.inv_T(B[(cam, s)]), bag)
+            return f"camera '{cam}' {why}" if why else ""
+    return ""
+
+
+def wrist_motion_disagrees(Ar: np.ndarray, Br: np.ndarray, bag: BagOptions) -> str:
+    """Why the tool's motion ``Ar`` and a wrist camera's ``Br`` between two samples cannot be
+    one motion seen from two frames on the same body (AX = XB: the same rotation angle, the same
+    translation along the rotation axis, and for a small turn nearly the same distance), or ""
+    (they can: the board stood still). The tolerances (``bag.wrist_motion_deg``, ``board_moved_*``)
+    grow with the motion, and the axis's translation's with the axis's uncertainty (the arm's
+    error over the turn: a turn of a degree or less has no axis to speak of)."""
+    (aa, pa), (ab, pb) = _screw(Ar), _screw(Br)
+    travel = max(np.linalg.norm(Ar[:3, 3]), np.linalg.norm(Br[:3, 3])) * 1e3
+    d_ang = abs(np.degrees(aa - ab))
+    ang_tol = bag.wrist_motion_deg + bag.board_moved_fraction * np.degrees(aa)
+    axis_err = np.radians(bag.wrist_motion_deg) / max(aa, 1e-9)  # radians; large for a small turn
+    pitch_tol = bag.board_moved_mm + (bag.board_moved_fraction + 2 * axis_err) * travel  # both axes off
+    # |t| differs between the frames by at most 2 sin(angle / 2) |t_X|: the lever bound below
+    dist_tol = bag.board_moved_mm + bag.board_moved_fraction * travel + 2 * np.sin(aa / 2) * LEVER_M * 1e3
+    d_pitch = abs(pa - pb) * 1e3
+    d_dist = abs(np.linalg.norm(Ar[:3, 3]) - np.linalg.norm(Br[:3, 3])) * 1e3
+    if d_ang > ang_tol or d_pitch > pitch_tol or d_dist > dist_tol:
+        return (f"moved {np.degrees(ab):.2f} deg, {np.linalg.norm(Br[:3, 3]) * 1e3:.1f} mm while the arm turned "
+                f"{np.degrees(aa):.2f} deg, {np.linalg.norm(Ar[:3, 3]) * 1e3:.1f} mm (screw translations "
+                f"{pb * 1e3:.1f} and {pa * 1e3:.1f} mm)")
     return ""
 
 

@@ -21,6 +21,12 @@ class BagOptions:
     new_group_at_s: tuple[float, ...] = ()  # the user's marks: the board moved here (s from the bag's start)
     board_moved_mm: float = 3.0  # a group ends where the board's pose jumps by more than this
     board_moved_deg: float = 0.3
+    # the wrist cameras' test (the screw invariants of AX = XB between two samples) allows a real arm's
+    # errors: this much rotation plus a fraction of the motion (the turn, the camera's travel). The real
+    # UR5 set (recordings/samples), board still: turns 0.63 deg apart, screw translations 8 mm apart
+    # over 0.7 m of travel (its arm: 0.42 mm / 0.25 deg per axis of each pose)
+    wrist_motion_deg: float = 1.5
+    board_moved_fraction: float = 0.03
 
     @classmethod
     def from_args(cls, args) -> BagOptions:

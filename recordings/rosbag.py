@@ -2,8 +2,9 @@
 small (TF, joint states, pose topics, camera infos, each image's stamp), then only the chosen
 images are read again, through the file's chunk index, and decoded.
 
-Messages are decoded by ``mcap-ros2-support`` from the ``ros2msg`` schemas the bag carries (no
-message package is needed). A bag is a ``.mcap`` file whose MCAP profile is ``ros2`` or a bag
+Messages are decoded by ``rosbags``' CDR deserialiser (code it generates per message type), the
+types read from the ``ros2msg`` schemas the bag carries (no message package is needed); the
+``mcap`` package reads the records. A bag is a ``.mcap`` file whose MCAP profile is ``ros2`` or a bag
 folder (``metadata.yaml`` beside one ``.mcap`` file).
 """
 
@@ -192,28 +193,39 @@ _SMALL = {TF_MESSAGE, CAMERA_INFO, JOINT_STATE, POSE_STAMPED}
 
 def _messages(reader, decoders: dict | None = None, **query) -> Iterator:
     """(schema, channel, message, decoded or None) for every message (``query``: the reader's
-    topics, starting_at, ending_before); image data is decoded (a copy of its bytes), not its pixels."""
-    from mcap.exceptions import McapError
-    from mcap_ros2.decoder import DecoderFactory
-
-    decoders = {} if decoders is None else decoders  # channel id -> decoder, kept across calls
-    factory = decoders.setdefault(None, DecoderFactory())
+    topics, starting_at, ending_before); an image's data is a view of the record's bytes, its
+    pixels are not decoded."""
+    decoders = {} if decoders is None else decoders  # schema id -> type name, kept across calls
+    store = decoders.get(None)
     for schema, channel, message in reader.iter_messages(log_time_order=False, **query):
         name = schema.name if schema is not None else ""
         if name not in _SMALL and name not in IMAGE_TYPES:
             yield schema, channel, message, None
             continue
-        dec = decoders.get(channel.id)
-        if dec is None:
-            try:
-                dec = decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
-            except McapError as exc:
-                raise RecordingError(f"topic {channel.topic} ({name}) cannot be decoded ({exc}).") from None
-            if dec is None:
-                raise RecordingError(f"topic {channel.topic}: its messages are encoded {channel.message_encoding!r} "
-                                     f"with a {schema.encoding!r} schema; a ROS 2 bag's are cdr with ros2msg "
-                                     "schemas.")
-        yield schema, channel, message, dec(message.data)
+        if channel.schema_id not in decoders:
+            store = decoders[None] = store or _typestore()
+            decoders[channel.schema_id] = _register(store, schema, channel)
+        yield schema, channel, message, store.deserialize_cdr(message.data, name)
+
+
+def _typestore():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.EMPTY)
+
+
+def _register(store, schema, channel) -> str:
+    """The message type of ``schema``, its definitions added to ``store``."""
+    from rosbags.typesys import TypesysError, get_types_from_msg
+
+    if channel.message_encoding != "cdr" or schema.encoding != "ros2msg":
+        raise RecordingError(f"topic {channel.topic}: its messages are encoded {channel.message_encoding!r} with a "
+                             f"{schema.encoding!r} schema; a ROS 2 bag's are cdr with ros2msg schemas.")
+    try:
+        store.register(get_types_from_msg(schema.data.decode(), schema.name))
+    except (TypesysError, UnicodeDecodeError) as exc:
+        raise RecordingError(f"topic {channel.topic} ({schema.name}): its schema cannot be read ({exc}).") from None
+    return schema.name
 
 
 def _stamp(header) -> int:
@@ -331,10 +343,10 @@ def to_gray(msg, typ: str) -> np.ndarray | None:
         if "compresseddepth" in fmt:
             raise RecordingError(f"compressed image format {msg.format!r} is a depth image; record the camera's "
                                  "intensity image (image_raw or image_raw/compressed).")
-        return cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_GRAYSCALE)
+        return cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_GRAYSCALE)
     enc = (msg.encoding or "").lower()
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
-    data = np.frombuffer(bytes(msg.data), np.uint8)
+    data = np.frombuffer(msg.data, np.uint8)
     if data.size < h * step or step <= 0:
         raise RecordingError(f"an image ({enc}, {w}x{h}) holds {data.size} bytes, fewer than height x step "
                              f"({h} x {step}); the message is damaged.")

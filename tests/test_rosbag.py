@@ -193,3 +193,70 @@ def test_inspect_summarises_a_bag(tf_bag, capsys):
     assert "TF frames    base, base_link, fixed_camera_optical_frame, tool0, wrist_camera_optical_frame" in out
     assert "kept 20 image(s) of /fixed/image_raw/compressed, 20 image(s) of /wrist/image_raw" in out
     assert "/wrist/image_raw: frame wrist_camera_optical_frame, 80 images, camera info /wrist/camera_info" in out
+
+
+def _noisy(T, rng, mm, deg):
+    return T @ tf.make_T(tf.exp_so3(np.radians(deg) * rng.normal(size=3)), rng.normal(size=3) * mm * 1e-3)
+
+
+def test_wrist_motion_test_allows_a_real_arms_errors_and_finds_a_moved_board():
+    """Between two samples: the arm's motion and the wrist camera's (from PnP) agree as AX = XB
+    within a real arm's errors (the UR5 set's: 0.42 mm / 0.25 deg per axis; turns of 0 to 45
+    degrees, pure translations among them, as the KUKA sets move) and stop agreeing, most of the
+    time, when the board is turned 10 degrees or moved 100 mm between them."""
+    from hybrid_handeye.calibrate.bag_dataset import wrist_motion_disagrees
+
+    rng = np.random.default_rng(3)
+    X = tf.make_T(tf.exp_so3(np.array([0.3, -1.2, 0.4])), np.array([0.34, -0.47, 0.04]))  # the UR5 set's lever
+    board = tf.make_T(tf.exp_so3(np.array([3.0, 0.1, 0.0])), np.array([0.9, 0.1, 0.2]))
+    bag = BagOptions()
+    false, found, trials = 0, {"translated": 0, "turned": 0}, 200
+    for k in range(trials):
+        A0 = tf.make_T(tf.exp_so3(rng.normal(size=3) * 0.3), np.array([0.6, 0.1, 0.8]) + rng.normal(size=3) * 0.1)
+        turn = 0.0 if k % 4 == 0 else np.radians(rng.uniform(2, 45))
+        axis = rng.normal(size=3)
+        A1 = A0 @ tf.make_T(tf.exp_so3(turn * axis / np.linalg.norm(axis)), rng.normal(size=3) * 0.15)
+
+        def view(A, P):  # T_cam_board as PnP gives it (0.1 mm, 0.02 deg)
+            return _noisy(tf.inv_T(A @ X) @ P, rng, 0.1, 0.02)
+
+        A0n, A1n = _noisy(A0, rng, 0.42, 0.25), _noisy(A1, rng, 0.42, 0.25)  # the arm's reported poses
+        Ar = tf.inv_T(A0n) @ A1n
+        B0 = view(A0, board)
+        false += bool(wrist_motion_disagrees(Ar, B0 @ tf.inv_T(view(A1, board)), bag))
+        u = rng.normal(size=3)
+        moved = {"translated": tf.make_T(np.eye(3), 0.1 * u / np.linalg.norm(u)) @ board,
+                 "turned": board @ tf.make_T(tf.exp_so3(np.radians(10) * u / np.linalg.norm(u)), np.zeros(3))}
+        for kind, P in moved.items():
+            found[kind] += bool(wrist_motion_disagrees(Ar, B0 @ tf.inv_T(view(A1, P)), bag))
+    assert false == 0
+    # measured 188 and 89 of 200: a pairwise test cannot see every move (a slide across the turn's
+    # axis keeps the invariants within a real arm's errors); docs/ROS2.md says to mark such moves
+    assert found["turned"] >= 0.85 * trials and found["translated"] >= 0.35 * trials, found
+
+
+UR5 = Path(__file__).resolve().parents[1] / "recordings" / "samples" / "ur5_wrist_chessboard"
+
+
+@pytest.mark.slow
+def test_a_bag_of_the_real_ur5_set_gives_the_folders_samples_in_one_group(tmp_path):
+    """The shipped real set as a UR cell would record it (rosbags; TF at 500 Hz, the arm moving
+    between the recorded poses and still 1 s at each, the files' JPEG bytes): the bag gives the
+    folder's 20 samples, one board pose (the real arm's errors split nothing), each at the
+    recorded pose and with the folder's image (benchmarks/bench_bag_real.py solves both: the
+    same result to 0.2 um)."""
+    from tests.support.rosbag_writer import FolderBagPlan, folder_content, write_folder_bag
+
+    rig, samples, files = folder_content(UR5)
+    bag = write_folder_bag(UR5, tmp_path / "bag", {"wrist": np.eye(4)}, FolderBagPlan(images="compressed"))
+    board = tmp_path / "board.yaml"
+    board.write_text(yaml.safe_dump({"board": yaml.safe_load((UR5 / "rig.yaml").read_text())["board"]}))
+    ds = _load(bag, board)
+    assert sorted(ds.samples) == sorted(samples) and {g for g, _ in ds.samples.values()} == {0}
+    assert ds.cameras["wrist"].mount == "wrist"
+    assert np.allclose(ds.cameras["wrist"].intrinsics.K, rig.cameras["wrist"].intrinsics.K, rtol=0, atol=1e-12)
+    for s, (_, A) in ds.samples.items():
+        assert np.max(np.abs(A - samples[s][1])) < 1e-12
+    assert len(ds.views) == len(samples) and all(len(v.corner_ids) == 99 for v in ds.views)
+    for v in ds.views[::5]:
+        assert np.array_equal(ds.image_loader(v), cv2.imread(str(files["wrist"][v.sample]), cv2.IMREAD_GRAYSCALE))

@@ -3,7 +3,8 @@ samples (images, arm poses, joints): the arm moves between the samples and stand
 each, TF at ``tf_hz`` (a URDF-like tree: base_link -> base static, base_link -> tool0 moving,
 rough camera frames in /tf_static), joint states with velocities, camera infos, and images at
 a steady rate throughout, so the images taken while the arm moves show the previous pose's
-view (stale: a tool taking them would be wrong).
+view (stale: a tool taking them would be wrong). ``write_folder_bag`` does the same from a
+capture folder (a real data set: its images at their original bytes, no joint states).
 """
 
 from __future__ import annotations
@@ -104,6 +105,115 @@ def write_bag(out_dir: Path, recording, plan: BagPlan | None = None) -> Path:
                 conns[topic] = w.add_connection(topic, msg.__msgtype__, typestore=ts)
             w.write(conns[topic], log_time, ts.serialize_cdr(msg, msg.__msgtype__))
     return next(out_dir.glob("*.mcap"))
+
+
+@dataclass
+class FolderBagPlan:
+    """How a capture folder becomes a bag (``write_folder_bag``)."""
+
+    images: str = "both"  # compressed (the files' bytes) | raw (their pixels) | both
+    tf_hz: float = 500.0  # the UR driver's rate
+    image_hz: float = 0.0  # per camera, throughout (0: one image per still period, at its middle)
+    move_s: float = 1.0
+    still_s: float = 1.0
+    repeat: int = 1  # go through the poses this many times (a longer bag)
+
+
+def folder_content(folder: Path):
+    """(rig, {sample: (group, T_base_tcp)}, {camera: {sample: image file}}) of a capture folder."""
+    from hybrid_handeye.calibrate.dataset import IMAGE_EXTS
+    from hybrid_handeye.calibrate.samples_csv import read_samples_csv
+    from hybrid_handeye.recordings.rig import load_rig
+
+    rig = load_rig(folder / "rig.yaml")
+    samples = read_samples_csv(folder / "samples.csv").samples
+    files = {}
+    for cam in rig.cameras:
+        sub = folder / "images" / cam
+        files[cam] = {int(f.stem): f for f in sorted(sub.iterdir()) if f.suffix.lower() in IMAGE_EXTS
+                      and f.stem.isdigit() and int(f.stem) in samples} if sub.is_dir() else {}
+    return rig, samples, files
+
+
+def _image_msg(ts, header, path: Path, kind: str):
+    t = ts.types
+    data = path.read_bytes()
+    if kind == "compressed":
+        fmt = "png" if path.suffix.lower() == ".png" else "jpeg" if path.suffix.lower() in (".jpg", ".jpeg") else "bmp"
+        return t["sensor_msgs/msg/CompressedImage"](header=header, format=fmt, data=np.frombuffer(data, np.uint8))
+    px = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if px.dtype != np.uint8:
+        px = (px >> 8).astype(np.uint8) if px.dtype == np.uint16 else px.astype(np.uint8)
+    c = 1 if px.ndim == 2 else px.shape[2]
+    enc = {1: "mono8", 3: "bgr8", 4: "bgra8"}[c]
+    h, w = px.shape[:2]
+    return t["sensor_msgs/msg/Image"](header=header, height=h, width=w, encoding=enc, is_bigendian=0, step=w * c,
+                                      data=np.frombuffer(np.ascontiguousarray(px).tobytes(), np.uint8))
+
+
+def write_folder_bag(folder: Path, out_dir: Path, rough: dict, plan: FolderBagPlan) -> Path:
+    """The bag folder ``out_dir`` made from the capture folder; returns its .mcap file. Written
+    one move + still cycle at a time (a 2 GB bag never sits in memory)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    rig, samples, files = folder_content(folder)
+    order = sorted(samples)
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    msgs = _Messages(ts)
+    static = [msgs.transform("base_link", "base", T0_NS, T_BASELINK_BASE)]
+    for n, c in rig.cameras.items():
+        parent = "tool0" if c.mount == "wrist" else "base_link"
+        T = rough[n] if c.mount == "wrist" else T_BASELINK_BASE @ rough[n]
+        static.append(msgs.transform(parent, f"{n}_camera_optical_frame", T0_NS, T))
+    intr = {n: {"K": c.intrinsics.K, "dist": c.intrinsics.dist, "size": c.intrinsics.size}
+            for n, c in rig.cameras.items()}
+    kinds = ("compressed", "raw") if plan.images == "both" else (plan.images,)
+    cycle = plan.move_s + plan.still_s
+    out_dir = Path(out_dir)
+    with Writer(out_dir, version=8, storage_plugin=StoragePlugin.MCAP) as w:
+        conns: dict = {}
+
+        def put(log_time, topic, msg):
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, msg.__msgtype__, typestore=ts)
+            w.write(conns[topic], log_time, ts.serialize_cdr(msg, msg.__msgtype__))
+
+        put(T0_NS, "/tf_static", msgs.tf(static))
+        k = 0
+        for _ in range(plan.repeat):
+            for i, s in enumerate(order):
+                prev = samples[order[i - 1]][1]
+                here = samples[s][1]
+                start = T0_NS + int(k * cycle * 1e9)
+                events = []
+                for t in np.arange(0.0, cycle, 1.0 / plan.tf_hz):
+                    u = min(t / plan.move_s, 1.0)
+                    A = here if u >= 1.0 else _interp(prev, here, 0.5 - 0.5 * np.cos(np.pi * u))
+                    stamp = start + int(round(t * 1e9))
+                    events.append((stamp, "/tf", msgs.tf([msgs.transform("base_link", "tool0", stamp,
+                                                                         T_BASELINK_BASE @ A)])))
+                times = ([plan.move_s + plan.still_s / 2] if plan.image_hz <= 0
+                         else np.arange(0.0, cycle, 1.0 / plan.image_hz) + 0.5 / plan.image_hz)
+                for n in rig.cameras:
+                    events.append((start + 1, f"/{n}/camera_info", msgs.info(n, start + 1, intr[n], _model(intr[n]))))
+                    for t in times:
+                        shown = s if t >= plan.move_s else order[i - 1]
+                        if shown not in files[n]:
+                            continue
+                        stamp = start + int(round(t * 1e9))
+                        header = msgs.header(stamp, f"{n}_camera_optical_frame")
+                        for kind in kinds:
+                            topic = f"/{n}/image_raw" + ("/compressed" if kind == "compressed" else "")
+                            events.append((stamp + 5_000_000, topic, _image_msg(ts, header, files[n][shown], kind)))
+                for log_time, topic, msg in sorted(events, key=lambda e: e[0]):
+                    put(log_time, topic, msg)
+                k += 1
+    return next(out_dir.glob("*.mcap"))
+
+
+def _model(intr: dict) -> str:
+    return "rational_polynomial" if len(np.ravel(intr["dist"])) > 5 else "plumb_bob"
 
 
 def _interp(T0, T1, s):
