@@ -161,10 +161,15 @@ def main() -> int:
     ap.add_argument("--no-solve", action="store_true",
                     help="only write the bag (camera frames: identity) and, with --timing, time it")
     ap.add_argument("--keep", type=Path, default=None, help="write the bags and results here (kept)")
+    ap.add_argument("--time-bag", type=Path, action="append", default=[], help="only time this bag's .mcap file")
     ap.add_argument("--measure", nargs=2, metavar=("WHAT", "BAG"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.measure:
         print(json.dumps(measure(args.measure[0], Path(args.measure[1]))))
+        return 0
+    for bag in args.time_bag:
+        print("\n".join(timing(bag)), flush=True)
+    if args.time_bag:
         return 0
     folders = args.data or [UR5]
     with tempfile.TemporaryDirectory() as scratch:

@@ -7,7 +7,8 @@ fixed ones, TF at 100 Hz), at ``--scale`` 1 and 3 times the image rate, then in 
 - read: what ``calibrate.bag_dataset.load_bag`` does before detection: the log pass
   (``rosbag.read_log``), the still periods and picks, and the picked images read back and
   decoded (``rosbag.read_images`` + ``to_gray``);
-- decode: every image message of the bag read and decoded to grey (``to_gray``), nothing else;
+- decode: every image message of the bag read (streaming) and decoded to grey (``to_gray``),
+  no other message decoded;
 - the Python heap's peak (tracemalloc) during the read.
 
     .venv/bin/python benchmarks/bench_rosbag.py [--rate 8]
@@ -43,14 +44,20 @@ def _read(bag):
 
 
 def _decode_all(bag):
+    """Every image message read (streaming, record by record) and decoded to grey; no other
+    message decoded."""
     from hybrid_handeye.recordings import rosbag
+    from mcap.reader import NonSeekingReader, SeekingReader
 
     n = 0
     with open(bag, "rb") as f:
-        for schema, _, _, msg in rosbag._messages(rosbag._reader(f)):
-            if schema is not None and schema.name in rosbag.IMAGE_TYPES:
-                rosbag.to_gray(msg, schema.name)
-                n += 1
+        summary = SeekingReader(f).get_summary()
+        topics = [c.topic for c in summary.channels.values()
+                  if summary.schemas[c.schema_id].name in rosbag.IMAGE_TYPES]
+        f.seek(0)
+        for schema, _, _, msg in rosbag._messages(NonSeekingReader(f), topics=topics):
+            rosbag.to_gray(msg, schema.name)
+            n += 1
     return n
 
 
