@@ -7,6 +7,7 @@ Times are integer nanoseconds; quaternions ``[x, y, z, w]`` as ROS sends them.
 
 from __future__ import annotations
 
+from array import array
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,15 +21,17 @@ MAX_EXTRAPOLATION_NS = 50_000_000  # a lookup may reach this far past an edge's 
 class _Edge:
     parent: str
     static: bool
-    times: list = field(default_factory=list)  # ns (dynamic edges)
-    values: list = field(default_factory=list)  # (tx, ty, tz, qx, qy, qz, qw)
+    # packed machine numbers, not Python objects: a long bag's 500 Hz TF takes 64 bytes a transform
+    times: array = field(default_factory=lambda: array("q"))  # ns (dynamic edges)
+    values: array = field(default_factory=lambda: array("d"))  # tx, ty, tz, qx, qy, qz, qw per stamp
     arrays: tuple | None = None  # (times (N,), translations (N,3), quaternions (N,4)) once frozen
 
     def frozen(self):
         if self.arrays is None:
-            order = np.argsort(np.asarray(self.times, dtype=np.int64), kind="stable")
-            t = np.asarray(self.times, dtype=np.int64)[order]
-            v = np.asarray(self.values, dtype=float).reshape(-1, 7)[order]
+            times = np.frombuffer(self.times, dtype=np.int64) if len(self.times) else np.zeros(0, np.int64)
+            order = np.argsort(times, kind="stable")
+            t = times[order]
+            v = np.frombuffer(self.values, dtype=float).reshape(-1, 7)[order]
             q = v[:, 3:] / np.linalg.norm(v[:, 3:], axis=1, keepdims=True)
             # one hemisphere along the series, so that neighbours interpolate the short way
             flip = np.concatenate([[1.0], np.sign(np.sum(q[1:] * q[:-1], axis=1))])
@@ -50,10 +53,10 @@ class TfTree:
             edge = self._edges[child] = _Edge(parent=parent, static=static)
         value = (*map(float, translation), *map(float, rotation_xyzw))
         if static:  # the latest static transform of a frame holds
-            edge.times, edge.values = [0], [value]
+            edge.times, edge.values = array("q", [0]), array("d", value)
         else:
             edge.times.append(int(stamp_ns))
-            edge.values.append(value)
+            edge.values.extend(value)
         edge.arrays = None
 
     # --- the tree --------------------------------------------------------------------------------
