@@ -195,37 +195,32 @@ def _messages(reader, decoders: dict | None = None, **query) -> Iterator:
     """(schema, channel, message, decoded or None) for every message (``query``: the reader's
     topics, starting_at, ending_before); an image's data is a view of the record's bytes, its
     pixels are not decoded."""
-    decoders = {} if decoders is None else decoders  # schema id -> type name, kept across calls
-    store = decoders.get(None)
+    decoders = {} if decoders is None else decoders  # channel id -> its types, kept across calls
     for schema, channel, message in reader.iter_messages(log_time_order=False, **query):
         name = schema.name if schema is not None else ""
         if name not in _SMALL and name not in IMAGE_TYPES:
             yield schema, channel, message, None
             continue
-        if channel.schema_id not in decoders:
-            store = decoders[None] = store or _typestore()
-            decoders[channel.schema_id] = _register(store, schema, channel)
+        store = decoders.get(channel.id)
+        if store is None:
+            store = decoders[channel.id] = _types(schema, channel)
         yield schema, channel, message, store.deserialize_cdr(message.data, name)
 
 
-def _typestore():
-    from rosbags.typesys import Stores, get_typestore
-
-    return get_typestore(Stores.EMPTY)
-
-
-def _register(store, schema, channel) -> str:
-    """The message type of ``schema``, its definitions added to ``store``."""
-    from rosbags.typesys import TypesysError, get_types_from_msg
+def _types(schema, channel):
+    """A rosbags type store holding the message type of ``schema`` (one per channel: two
+    channels may carry different definitions of a type)."""
+    from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
 
     if channel.message_encoding != "cdr" or schema.encoding != "ros2msg":
         raise RecordingError(f"topic {channel.topic}: its messages are encoded {channel.message_encoding!r} with a "
                              f"{schema.encoding!r} schema; a ROS 2 bag's are cdr with ros2msg schemas.")
+    store = get_typestore(Stores.EMPTY)
     try:
         store.register(get_types_from_msg(schema.data.decode(), schema.name))
     except (TypesysError, UnicodeDecodeError) as exc:
         raise RecordingError(f"topic {channel.topic} ({schema.name}): its schema cannot be read ({exc}).") from None
-    return schema.name
+    return store
 
 
 def _stamp(header) -> int:
