@@ -84,6 +84,8 @@ def measure(folder: Path, tool: bool, models, n_splits: int, choose: bool) -> li
     camera = ds.camera_names()[0]
     P_all = object_points(ds.board)[1]
     base = BundleOptions(board_mount="tool" if tool else "static", check_board_scale=False)
+    from hybrid_handeye.calibrate.validation import subset
+
     halves_list = br.splits(ds, n_splits + 1)[1:]  # random splits only (even/odd favours sequential data)
     rms = lambda v: float(np.sqrt(np.mean(np.square(v))))  # noqa: E731
     rows = []
@@ -91,7 +93,7 @@ def measure(folder: Path, tool: bool, models, n_splits: int, choose: bool) -> li
         opts = BundleOptions(**{**base.__dict__, **CANDIDATES[m]})
         d_mm, d_deg, pred, z = [], [], [], []
         for halves in halves_list:
-            res = [bundle_adjust(br.subset(ds, h), opts) for h in halves]
+            res = [bundle_adjust(subset(ds, h), opts) for h in halves]
             rot, tr = tf.pose_error(res[0].cameras[camera], res[1].cameras[camera])
             d_mm.append(tr * 1e3)
             d_deg.append(np.degrees(rot))
@@ -100,9 +102,13 @@ def measure(folder: Path, tool: bool, models, n_splits: int, choose: bool) -> li
             for r, test in ((res[0], halves[1]), (res[1], halves[0])):
                 pred.append(_median_view_rms(predicted_misfit(r, ds, set(test), P_all)))
         rows.append((folder.name, m, rms(d_mm), rms(d_deg), float(np.mean(pred)), rms(z)))
-    peer = {k: ([], [], []) for k in br.HANDEYE_METHODS}
+    pnp = br.pnp_poses(ds)
+    peer: dict = {}
     for halves in halves_list:
-        for k, (T0, T1) in br.opencv_halves(ds, camera, tool, halves).items():
+        sols = [br.opencv_solutions(ds, pnp, camera, tool, h) for h in halves]
+        for k in sols[0]:
+            T0, T1 = sols[0][k], sols[1][k]
+            peer.setdefault(k, ([], [], []))
             rot, tr = tf.pose_error(T0, T1)
             peer[k][0].append(tr * 1e3)
             peer[k][1].append(np.degrees(rot))

@@ -153,3 +153,27 @@ def test_the_choice_is_stated_in_the_result_and_intrinsics_off_are_still_named()
     assert choice["chosen"] in CANDIDATES and set(choice["candidates"]) == set(CANDIDATES)
     assert any("do not fit the rig file's intrinsics" in w and "camera 'wrist'" in w for w in res.warnings)
     assert f"arm model: {choice['chosen']}, chosen because" in summary(res, None)
+
+
+def test_the_smooth_model_deploys_the_transform_that_goes_with_the_reported_poses(smooth_arm):
+    """As with the DH corrections: the matrix deployed is the solve's through the reported poses
+    (no controller applies the field); the field-corrected one is beside it as ``physical``, and
+    through the reported poses the deployed one predicts the views better."""
+    from hybrid_handeye import transforms as tf
+    from hybrid_handeye.calibrate.pipeline import solve_image_level
+    from hybrid_handeye.calibrate.validation import Split, predict_held_out
+
+    ds, truth = smooth_arm
+    res = solve_image_level(ds, None, dataclasses.replace(OPTS, check_board_scale=False, pose_field=True))
+    kin = res.extra["robot_kinematics"]
+    assert kin["model"] == "pose field" and kin["applied"] and "uncorrected" not in kin
+    everything = Split(training=frozenset(ds.samples), held_out=frozenset(ds.samples))
+    deployed = predict_held_out(ds, everything, res)
+    for n, T in truth.cameras.items():
+        cam = res.cameras[n]
+        assert cam.T_physical is not None
+        assert tf.pose_error(cam.T_physical, T)[1] < 1e-3  # the physical one is the truth's (0.3-0.4 mm)
+        assert tf.pose_error(cam.T, cam.T_physical)[1] > 2e-3  # the deployed one absorbs the field
+        physical = dataclasses.replace(res, cameras={**res.cameras, n: dataclasses.replace(cam, T=cam.T_physical)})
+        through_reported = predict_held_out(ds, everything, physical).cameras[n].rms_px
+        assert deployed.cameras[n].rms_px < 0.8 * through_reported, (n, deployed.cameras[n].rms_px, through_reported)

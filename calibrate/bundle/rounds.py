@@ -15,6 +15,7 @@ from hybrid_handeye.calibrate.bundle.convergence import SolveInfo
 from hybrid_handeye.calibrate.bundle.diagnostics import flag_outliers
 from hybrid_handeye.calibrate.bundle.kinematic import ArmModel, initial_mode, supports_estimation
 from hybrid_handeye.calibrate.bundle.noise import INITIAL_NOISE, ROBOT_FLOOR, NoiseLevels
+from hybrid_handeye.calibrate.bundle.pose_field import PoseField
 from hybrid_handeye.calibrate.bundle.problem import Problem
 from hybrid_handeye.calibrate.bundle.robot import PINNED_SHARE, drop_unsupported
 
@@ -121,9 +122,12 @@ def run_rounds(dataset, opts, usable: np.ndarray, init, P_all: np.ndarray, progr
     keep: dict[int, np.ndarray] = {}  # view -> corners kept (only views that lost some)
     history, scales = [], []
     kin_mode, kin_model, kin_why = initial_mode(dataset, opts)
-    if kin_mode == "estimate":
+    # a pose field is estimated after the solve through the reported poses has settled, as ``auto``
+    # does: that solve's cameras are the ones deployed (they go with the poses the controller reports)
+    field_first = kin_mode == "estimate" and isinstance(kin_model, PoseField)
+    if kin_mode == "estimate" and not field_first:
         state.kin = np.zeros(len(kin_model.index))
-    kin_pending = kin_mode == "auto"  # decided once the solve with the correction held at 0 has settled
+    kin_pending = kin_mode == "auto" or field_first  # decided once the solve with the correction held at 0 has settled
     uncorrected = None
     max_rounds = (12 + 3 * kin_pending) if opts.robot_error else 6
     scale = float(opts.loss_scale_px) if opts.loss_scale_px else 1.0
@@ -149,7 +153,7 @@ def run_rounds(dataset, opts, usable: np.ndarray, init, P_all: np.ndarray, progr
         if not (changed or rescale):
             if kin_pending and not last and prob.kin is not None:
                 kin_pending = False
-                applied, kin_why = supports_estimation(prob)
+                applied, kin_why = (True, kin_why) if field_first else supports_estimation(prob)
                 if applied:
                     uncorrected = {n: T.copy() for n, T in state.cams.items()}  # through the nominal kinematics
                     state.kin = np.zeros(len(prob.kin.index))
