@@ -173,11 +173,14 @@ class Tally:
         return out
 
 
-def _ours(ds, keep, args):
+CHOSEN = "ours, arm model chosen"  # the variant solved with --arm-model choose
+
+
+def _ours(ds, keep, args, choose: bool = False):
     from hybrid_handeye.calibrate.pipeline import solve_image_level
     from hybrid_handeye.calibrate.validation import subset
 
-    return solve_image_level(subset(ds, keep), None, args)
+    return solve_image_level(subset(ds, keep), None, args, choose_arm_model=choose)
 
 
 def _score_split(ds, pnp, halves, tool, variants, tally):
@@ -189,7 +192,7 @@ def _score_split(ds, pnp, halves, tool, variants, tally):
     a, b = halves
     for name, args in variants.items():
         try:
-            ra, rb = _ours(ds, a, args), _ours(ds, b, args)
+            ra, rb = _ours(ds, a, args, name == CHOSEN), _ours(ds, b, args, name == CHOSEN)
         except CalibrationInputError as exc:  # a half the solve refuses: counted, not scored
             tally.refused.setdefault(name, []).append(str(exc)[:200])
             continue
@@ -223,7 +226,7 @@ def _score_logo(ds, pnp, tool, variants, tally):
         split = Split(training=frozenset(ds.samples) - held, held_out=held)
         for name, args in variants.items():
             try:
-                val = predict_held_out(ds, split, _ours(ds, split.training, args), mount)
+                val = predict_held_out(ds, split, _ours(ds, split.training, args, name == CHOSEN), mount)
             except CalibrationInputError as exc:
                 tally.refused.setdefault(name, []).append(str(exc)[:200])
                 continue
@@ -250,6 +253,8 @@ def measure(name: str, folder: Path, a) -> dict:
     variants = {"ours": BundleOptions(board_mount="tool" if tool else "static")}
     if a.exact_arm:
         variants["ours, arm exact"] = BundleOptions(board_mount=variants["ours"].board_mount, robot_error=False)
+    if a.choose:
+        variants[CHOSEN] = variants["ours"]
     found = {(v.camera, v.sample) for v in ds.views}
     images = [(cam, p) for cam in ds.cameras for p in sorted((folder / "images" / cam).iterdir())]
     any_cv = sum(1 for cam, p in images if (cam, int(p.stem)) in found or opencv_finds(p, ds.board))
@@ -356,6 +361,7 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=1, help="board detection threads (default 1)")
     p.add_argument("--splits", type=int, default=10, help="half-splits (even/odd first, then random; default 10)")
     p.add_argument("--exact-arm", action="store_true", help="also the solve taking the arm's poses as exact")
+    p.add_argument("--choose", action="store_true", help="also the solve with the arm model chosen by cross-validation")
     p.add_argument("--raw", type=Path, help="append each set's raw numbers (one JSON line) to this file")
     p.add_argument("--from-raw", type=Path, action="append", help="print the tables of such a file, measure nothing")
     a = p.parse_args(argv)
@@ -374,7 +380,7 @@ def main(argv=None) -> int:
             with open(a.raw, "a") as f:
                 f.write(json.dumps(r) + "\n")
         print(f"{name}: done in {r['t_total']} s", flush=True)
-    for variant in ("ours", "ours, arm exact") if a.exact_arm else ("ours",):
+    for variant in ("ours",) + (("ours, arm exact",) if a.exact_arm else ()) + ((CHOSEN,) if a.choose else ()):
         print_tables(rows, variant)
     print("targets: repeatability ratio <= 1 per set (geometric mean <= 0.8), held-out prediction ratio <= 1, "
           "d/sig 0.5-2, pred/model 0.5-2, detected/any = 1")

@@ -346,6 +346,7 @@ def summary(result, written: Path) -> str:
     if loop is not None:
         lines.append(f"  residual AXB vs YC: RMS {loop.translation_mm_rms:.3f} mm, {loop.rotation_deg_rms:.4f} deg "
                      f"(max {loop.translation_mm_max:.3f} mm, {loop.rotation_deg_max:.4f} deg)")
+    lines.extend(validation_lines(result.extra.get("cross_validation")))
     lines.extend(validation_lines(result.extra.get("validation")))
     for w in result.warnings:
         lines.append(f"  warning: {w}")
@@ -357,8 +358,12 @@ def validation_lines(val: dict | None) -> list[str]:
     beside what the 1-sigma predicts."""
     if not val:
         return []
-    out = [f"  held-out prediction ({len(val['held_out_samples'])} samples the solve did not use: "
-           f"{', '.join(map(str, val['held_out_samples']))}):"]
+    if "folds" in val:  # the cross-validation of calibrate.validation.cross_validated
+        out = [f"  prediction of new views (cross-validated: each sample predicted by one of {val['folds']} "
+               "jackknife solves that left it out, from its reported arm pose):"]
+    else:
+        out = [f"  held-out prediction ({len(val['held_out_samples'])} samples the solve did not use: "
+               f"{', '.join(map(str, val['held_out_samples']))}):"]
     for name, c in val["cameras"].items():
         line = f"    {name:<8} {c['views']} views: RMS {c['rms_px']:.3f} px, {c['rms_mm']:.3f} mm at the board"
         if c.get("predicted_rms_px") is not None:

@@ -98,6 +98,7 @@ def solve_image_level(dataset, initial_guess=None, options=None, progress=None, 
     from hybrid_handeye.calibrate.bundle import BundleOptions, bundle_adjust
     from hybrid_handeye.calibrate.bundle.model_choice import choose_model
     from hybrid_handeye.calibrate.result import deploy_with_reported_poses
+    from hybrid_handeye.calibrate.validation import cross_validated
 
     opts = options or BundleOptions()
     choice = None
@@ -123,6 +124,9 @@ def solve_image_level(dataset, initial_guess=None, options=None, progress=None, 
         out.extra["arm_model_choice"] = choice.to_dict()
     out.record = bundle_record(res, dataset)
     deploy_with_reported_poses(out)  # matrix: the transforms that go with the controller's reported poses
+    cv = cross_validated(dataset, res.jackknife_folds, out, res.cameras, opts.board_mount)
+    if cv is not None:
+        out.extra["cross_validation"] = cv.to_dict()
     return out
 
 

@@ -158,7 +158,8 @@ def _context(dataset, result, board_mount: str) -> _Ctx:
                 poses={n: np.asarray(c.T, dtype=float) for n, c in cams.items()},
                 cov={n: None if c.covariance is None else np.asarray(c.covariance, dtype=float)
                      for n, c in cams.items()},
-                intr={n: parse_intrinsics(c.intrinsics, f"result camera '{n}'") if c.intrinsics
+                intr={n: parse_intrinsics({k: c.intrinsics[k] for k in ("size", "K", "dist")},  # not its sigma
+                                          f"result camera '{n}'") if c.intrinsics
                       else dataset.cameras[n].intrinsics for n, c in cams.items()},
                 corner_px=None if corner is None else float(corner),
                 arm_sigma=np.r_[np.asarray(st, float) * 1e-3, np.radians(np.asarray(sr, float))],
@@ -289,3 +290,64 @@ def predict_held_out(dataset, split: Split, result, board_mount: str = "static")
             view_rms_px=tuple((t[0], float(np.sqrt(np.mean(t[1])))) for t in terms))
     return Validation(training=tuple(sorted(split.training)), held_out=tuple(sorted(split.held_out)),
                       cameras=cams, unpredicted=unpredicted)
+
+
+# ------------------------------------------------------------------ cross-validated, from the jackknife
+@dataclass(frozen=True)
+class CrossValidation:
+    """The prediction of every sample from a solve that did not use it, at no extra solve: each
+    jackknife solve (calibrate/bundle/empirical.py) predicts the views of the samples it left out,
+    as :func:`predict_held_out` does (the board fitted on that solve's training views); pooled over
+    the folds per camera. What the 1-sigma predicts uses the result's covariance scaled by
+    ``K / (K - 1)`` (a fold solves ``(K - 1) / K`` of the data)."""
+
+    folds: int
+    cameras: Mapping[str, CameraPrediction]
+    unpredicted: int = 0
+
+    def to_dict(self) -> dict:
+        """The ``cross_validation:`` section of calibration.yaml."""
+        v = Validation(training=(), held_out=(), cameras=self.cameras, unpredicted=self.unpredicted).to_dict()
+        return {"folds": self.folds, "unpredicted_views": v["unpredicted_views"], "cameras": v["cameras"],
+                "note": "each sample predicted by a jackknife solve that left it out (its reported arm pose, the "
+                        "board fitted on that solve's views)"}
+
+
+def _pooled(name: str, parts: list[CameraPrediction]) -> CameraPrediction:
+    n = np.array([p.corners for p in parts], dtype=float)
+
+    def pool(vals):
+        return None if any(v is None for v in vals) else float(np.sqrt(np.sum(np.square(vals) * n) / np.sum(n)))
+
+    return CameraPrediction(camera=name, views=sum(p.views for p in parts), corners=int(n.sum()),
+                            rms_px=pool([p.rms_px for p in parts]), rms_mm=pool([p.rms_mm for p in parts]),
+                            predicted_rms_px=pool([p.predicted_rms_px for p in parts]),
+                            predicted_rms_mm=pool([p.predicted_rms_mm for p in parts]),
+                            view_rms_px=tuple(sorted(v for p in parts for v in p.view_rms_px)))
+
+
+def cross_validated(dataset, folds, result, solved: Mapping[str, np.ndarray], board_mount: str = "static",
+                    units: int | None = None) -> CrossValidation | None:
+    """:class:`CrossValidation` of ``result`` over its jackknife ``folds`` (JackknifeFold); None
+    without folds. ``solved``: the full solve's cameras, which the folds' deviate from; a fold's
+    deployed camera is ``result``'s with that deviation (``T @ solved^-1 @ fold``: the same camera
+    where the result deploys the solve's own, to first order where it deploys the transforms
+    through the reported poses beside kinematics-corrected ones). ``units``: the jackknife's
+    (default: as many as ``folds``)."""
+    if not folds:
+        return None
+    K = units or len(folds)
+    grow = K / (K - 1) if K > 1 else 1.0
+    per: dict[str, list[CameraPrediction]] = {}
+    unpredicted = 0
+    for fold in folds:
+        cams = {n: replace(c, T=np.asarray(c.T, dtype=float) @ tf.inv_T(solved[n]) @ fold.cameras[n],
+                           covariance=None if c.covariance is None else np.asarray(c.covariance) * grow)
+                for n, c in result.cameras.items() if n in fold.cameras and n in solved}
+        split = Split(training=frozenset(dataset.samples) - fold.held_out, held_out=fold.held_out)
+        val = predict_held_out(dataset, split, replace(result, cameras=cams), board_mount)
+        unpredicted += val.unpredicted
+        for n, c in val.cameras.items():
+            per.setdefault(n, []).append(c)
+    return CrossValidation(folds=len(folds), cameras={n: _pooled(n, parts) for n, parts in per.items()},
+                           unpredicted=unpredicted)

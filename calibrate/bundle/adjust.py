@@ -25,6 +25,7 @@ from hybrid_handeye.calibrate.bundle.diagnostics import (
     single_pose_warnings,
 )
 from hybrid_handeye.calibrate.bundle.empirical import (
+    JackknifeFold,
     disagreement_warnings,
     empirical_sigma,
     inflate,
@@ -194,6 +195,7 @@ class Uncertainty:
     model_covariance: dict[str, np.ndarray]
     inflation: dict[str, dict]
     empirical: dict[str, dict]
+    folds: tuple[JackknifeFold, ...] = ()  # the jackknife's solves (empirical.JackknifeFold)
 
 
 def jackknife_inflation(cams_cov: dict, jk: dict, kin: KinematicShare, warnings: list) -> Uncertainty:
@@ -238,9 +240,10 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
                                        prob.repeat_rho)
     r = prob._final[2]  # the final RMS of the problem that gave the answer (drop_unsupported may re-solve)
     convergence = dataclasses.replace(convergence, final_rms_px=float(np.sqrt(np.mean(np.sum(r * r, axis=1)))))
-    jk = jackknife(dataset, prob, rounds.active, P_all, rounds.keep) if opts.empirical_sigma else {}
+    jk, folds = jackknife(dataset, prob, rounds.active, P_all, rounds.keep) if opts.empirical_sigma else ({}, ())
     kin = kinematic_share(rounds, warnings)
     unc = jackknife_inflation({n: checked.covariance[("cam", n)] for n in prob.state.cams}, jk, kin, warnings)
+    unc = dataclasses.replace(unc, folds=folds)
     res = _result(dataset, opts, rounds, checked, unc, kin, convergence, initial_cams, warnings + init.warnings)
     _final_rms(res, dataset, opts, usable.mask, rounds, P_all)
     return res
@@ -273,7 +276,7 @@ def _result(dataset, opts, rounds: Rounds, checked: Checked, unc: Uncertainty, k
         board_scale=checked.board_scale, intrinsics_check=checked.intrinsics_check,
         noise=_noise_estimate(rounds.prob, checked.sigma_px), empirical_sigma=unc.empirical,
         kinematics=kin.info, model_covariance=unc.model_covariance, sigma_inflation=unc.inflation,
-        arm_correction=_field_correction(rounds.prob))
+        arm_correction=_field_correction(rounds.prob), jackknife_folds=unc.folds)
     n_rej = sum(int((~m).sum()) for m in res.corner_keep.values())
     if n_rej:
         res.warnings.append(f"{n_rej} outlier corner(s) in {len(res.corner_keep)} view(s) were left out.")

@@ -25,6 +25,8 @@ rotation): with the model right, the jackknife covariance ``J`` of K units is ab
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle.problem import Problem
@@ -61,16 +63,27 @@ def _delta(T: np.ndarray, T0: np.ndarray) -> np.ndarray:
     return np.r_[T[:3, 3] - T0[:3, 3], tf.log_so3(T[:3, :3] @ T0[:3, :3].T)]
 
 
-def jackknife(dataset, prob: Problem, active, P_all, keep, max_iterations: int = 8) -> dict:
-    """Per camera of ``prob`` (solved): ``{cov (6x6, [dt, dphi]), units, by}``; {} when there are
-    fewer than MIN_UNITS units or a jackknife solve leaves a camera out."""
+@dataclass(frozen=True)
+class JackknifeFold:
+    """One jackknife solve: the samples it left out and its camera poses (T_tcp_cam / T_base_cam),
+    solved without them (what calibrate/validation.py predicts the left-out views with)."""
+
+    held_out: frozenset[int]
+    cameras: dict[str, np.ndarray]
+
+
+def jackknife(dataset, prob: Problem, active, P_all, keep,
+              max_iterations: int = 8) -> tuple[dict, tuple[JackknifeFold, ...]]:
+    """``(per camera of prob (solved): {cov (6x6, [dt, dphi]), units, by}, the folds)``; ``({}, ())``
+    when there are fewer than MIN_UNITS units or a jackknife solve leaves a camera out."""
     views = dataset.views
     unit, by = jackknife_units(views, active)
     K = int(unit.max()) + 1
     if K < MIN_UNITS:
-        return {}
+        return {}, ()
     full = prob.state
     deltas: dict[str, list] = {n: [] for n in prob.cam_names}
+    folds = []
     for k in range(K):
         act = active & (unit != k)
         st = full.copy_state()
@@ -78,17 +91,19 @@ def jackknife(dataset, prob: Problem, active, P_all, keep, max_iterations: int =
         try:
             p = Problem(dataset, prob.opts, act, st, P_all, prob.scale, keep, noise=prob.noise)
         except (ValueError, IndexError):
-            return {}
+            return {}, ()
         if set(p.cam_names) != set(prob.cam_names):
-            return {}
+            return {}, ()
         p.solve(max_iterations)
         for n in prob.cam_names:
             deltas[n].append(_delta(p.state.cams[n], full.cams[n]))
+        left_out = frozenset(int(views[i].sample) for i in np.nonzero(active & (unit == k))[0])
+        folds.append(JackknifeFold(left_out, {n: p.state.cams[n].copy() for n in prob.cam_names}))
     out = {}
     for n, d in deltas.items():
         dev = np.asarray(d) - np.mean(d, axis=0)
         out[n] = {"cov": (K - 1) / K * dev.T @ dev, "units": K, "by": by}
-    return out
+    return out, tuple(folds)
 
 
 def empirical_sigma(jk: dict) -> dict:

@@ -58,6 +58,9 @@ class BundleResult:
     # the arm's estimated smooth error (calibrate/bundle/pose_field.py): applied to a reported arm pose
     # before a view is predicted from it (None: the reported pose as it is)
     arm_correction: FieldCorrection | None = None
+    # the jackknife's solves, each without some samples (calibrate/bundle/empirical.py): the
+    # cross-validated prediction of calibrate/validation.py predicts those samples' views with them
+    jackknife_folds: tuple = ()
 
     def T_cam_board(self, view) -> np.ndarray:
         """The estimated board pose in the view's camera."""
