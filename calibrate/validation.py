@@ -252,7 +252,8 @@ def _view_terms(ctx: _Ctx, view, W: np.ndarray):
 
 def _board_for(ctx: _Ctx, view, train_views, held_views, fitted: dict) -> np.ndarray | None:
     """The board pose to predict ``view`` with: fitted on the training views of its group (one
-    ``T_tcp_board`` on the tool); a group the training lacks: on its other held-out views."""
+    ``T_tcp_board`` on the tool; or given in ``fitted``); a group the training lacks: on its other
+    held-out views."""
     key = "tool" if ctx.board_mount == "tool" else int(view.group)
     if key not in fitted:
         same = [v for v in train_views if ctx.board_mount == "tool" or int(v.group) == key]
@@ -263,14 +264,17 @@ def _board_for(ctx: _Ctx, view, train_views, held_views, fitted: dict) -> np.nda
     return _fit_board(ctx, others) if others else None
 
 
-def predict_held_out(dataset, split: Split, result, board_mount: str = "static") -> Validation:
+def predict_held_out(dataset, split: Split, result, board_mount: str = "static",
+                     boards: Mapping | None = None) -> Validation:
     """Each held-out view's corners predicted from its reported arm pose, ``result`` (made from
-    ``split.training`` only) and the board fitted on the training views (module docstring)."""
+    ``split.training`` only) and the board fitted on the training views (module docstring), or
+    the board poses ``boards`` the solve of the training views estimated (group -> T_base_board,
+    ``"tool"`` -> T_tcp_board)."""
     ctx = _context(dataset, result, board_mount)
     usable = [v for v in dataset.views if v.camera in ctx.poses]
     train = [v for v in usable if v.sample in split.training]
     held = [v for v in usable if v.sample in split.held_out]
-    fitted: dict = {}
+    fitted: dict = {("tool" if k == "tool" else int(k)): np.asarray(W, dtype=float) for k, W in (boards or {}).items()}
     per: dict[str, list] = {}
     unpredicted = 0
     for v in held:
@@ -297,7 +301,8 @@ def predict_held_out(dataset, split: Split, result, board_mount: str = "static")
 class CrossValidation:
     """The prediction of every sample from a solve that did not use it, at no extra solve: each
     jackknife solve (calibrate/bundle/empirical.py) predicts the views of the samples it left out,
-    as :func:`predict_held_out` does (the board fitted on that solve's training views); pooled over
+    as :func:`predict_held_out` does, with that solve's own board poses (refitted on its training
+    views where the result deploys other cameras than the solve's); pooled over
     the folds per camera. What the 1-sigma predicts uses the result's covariance scaled by
     ``K / (K - 1)`` (a fold solves ``(K - 1) / K`` of the data)."""
 
@@ -345,7 +350,9 @@ def cross_validated(dataset, folds, result, solved: Mapping[str, np.ndarray], bo
                            covariance=None if c.covariance is None else np.asarray(c.covariance) * grow)
                 for n, c in result.cameras.items() if n in fold.cameras and n in solved}
         split = Split(training=frozenset(dataset.samples) - fold.held_out, held_out=fold.held_out)
-        val = predict_held_out(dataset, split, replace(result, cameras=cams), board_mount)
+        own = all(np.allclose(c.T, solved[n]) for n, c in result.cameras.items() if n in solved)
+        val = predict_held_out(dataset, split, replace(result, cameras=cams), board_mount,
+                               boards=fold.boards if own else None)  # else refitted with the deployed cameras
         unpredicted += val.unpredicted
         for n, c in val.cameras.items():
             per.setdefault(n, []).append(c)

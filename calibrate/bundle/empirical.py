@@ -25,7 +25,7 @@ rotation): with the model right, the jackknife covariance ``J`` of K units is ab
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from hybrid_handeye import transforms as tf
@@ -70,6 +70,7 @@ class JackknifeFold:
 
     held_out: frozenset[int]
     cameras: dict[str, np.ndarray]
+    boards: dict = field(default_factory=dict)  # its board poses: group -> T_base_board, "tool" -> T_tcp_board
 
 
 def jackknife(dataset, prob: Problem, active, P_all, keep,
@@ -98,7 +99,8 @@ def jackknife(dataset, prob: Problem, active, P_all, keep,
         for n in prob.cam_names:
             deltas[n].append(_delta(p.state.cams[n], full.cams[n]))
         left_out = frozenset(int(views[i].sample) for i in np.nonzero(active & (unit == k))[0])
-        folds.append(JackknifeFold(left_out, {n: p.state.cams[n].copy() for n in prob.cam_names}))
+        folds.append(JackknifeFold(left_out, {n: p.state.cams[n].copy() for n in prob.cam_names},
+                                   {k: W.copy() for k, W in p.state.boards.items()}))
     out = {}
     for n, d in deltas.items():
         dev = np.asarray(d) - np.mean(d, axis=0)
