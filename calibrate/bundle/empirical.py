@@ -85,6 +85,10 @@ def jackknife(dataset, prob: Problem, active, P_all, keep,
     full = prob.state
     deltas: dict[str, list] = {n: [] for n in prob.cam_names}
     folds = []
+    # samples the solve left out as outliers are new to every fold too: spread over the folds, so the
+    # cross-validated prediction (calibrate/validation.py) predicts them as well
+    used = {int(views[i].sample) for i in np.nonzero(active)[0]}
+    unused = sorted({int(v.sample) for v in views} - used)
     for k in range(K):
         act = active & (unit != k)
         st = full.copy_state()
@@ -98,7 +102,7 @@ def jackknife(dataset, prob: Problem, active, P_all, keep,
         p.solve(max_iterations)
         for n in prob.cam_names:
             deltas[n].append(_delta(p.state.cams[n], full.cams[n]))
-        left_out = frozenset(int(views[i].sample) for i in np.nonzero(active & (unit == k))[0])
+        left_out = frozenset(int(views[i].sample) for i in np.nonzero(active & (unit == k))[0]) | set(unused[k::K])
         folds.append(JackknifeFold(left_out, {n: p.state.cams[n].copy() for n in prob.cam_names},
                                    {k: W.copy() for k, W in p.state.boards.items()}))
     out = {}
