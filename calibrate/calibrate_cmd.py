@@ -69,7 +69,8 @@ def add_arguments(parser) -> None:
                      help="take the arm's poses (T_base_tcp) as exact; default: each is an observation whose noise "
                           "(robot translation and rotation) is estimated with the pixel noise")
     img.add_argument("--arm-model", choices=("choose", "exact", "errors-in-variables", "smooth"), default=None,
-                     help="the arm's error model: choose (by cross-validated prediction of held-out views), exact "
+                     help="the arm's error model: choose (exact or errors-in-variables, by each one's jackknife "
+                          "prediction of the samples it left out), exact "
                           "(= --no-robot-error), errors-in-variables (default: each arm pose an observation) or "
                           "smooth (beside that, an error field smooth over the workspace, no joints needed)")
     img.add_argument("--kinematics", choices=("auto", "estimate", "consider", "off"), default=None,

@@ -93,22 +93,43 @@ IMAGE_SOLVER = "image-level bundle adjustment"
 def solve_image_level(dataset, initial_guess=None, options=None, progress=None, choose_arm_model: bool = False):
     """The bundle adjustment of every camera (``options``: a calibrate.bundle.BundleOptions, None:
     its defaults); ``initial_guess`` ``(X0, Y0)`` seeds the first wrist and fixed camera; with
-    ``choose_arm_model`` the arm's error model is chosen first by cross-validated prediction
-    (calibrate/bundle/model_choice.py; the choice and its reason in ``extra["arm_model_choice"]``)."""
-    from hybrid_handeye.calibrate.bundle import BundleOptions, bundle_adjust
-    from hybrid_handeye.calibrate.bundle.model_choice import choose_model
-    from hybrid_handeye.calibrate.result import deploy_with_reported_poses
+    ``choose_arm_model`` the arm's error model is chosen by each candidate's cross-validated
+    prediction (calibrate/bundle/model_choice.py ``choose_by_jackknife``; the choice and its reason
+    in ``extra["arm_model_choice"]``)."""
+    from hybrid_handeye.calibrate.bundle import BundleOptions
+    from hybrid_handeye.calibrate.bundle.model_choice import ModelChoice, choose_by_jackknife
     from hybrid_handeye.calibrate.validation import cross_validated
 
     opts = options or BundleOptions()
+    initial = _initial(dataset, opts, initial_guess)
     choice = None
-    if choose_arm_model:
-        if progress is not None:
-            progress.line("choosing the arm's error model by cross-validated prediction")
-        choice = choose_model(dataset, opts)
-        opts = replace(opts, **choice.options())
-        if progress is not None:
+    if choose_arm_model and not opts.empirical_sigma:
+        choice = ModelChoice("errors-in-variables", (), 0, "not chosen: --no-empirical-sigma (each model is judged by "
+                             "its jackknife's prediction of the samples it left out)")
+        opts = replace(opts, robot_error=True, pose_field=False)
+    if choose_arm_model and choice is None:
+        def solve(o):
+            if progress is not None:
+                progress.line(f"arm model {'errors-in-variables' if o.robot_error else 'exact'}:")
+            return _solve_once(dataset, o, initial, progress)
+
+        choice, (out, res) = choose_by_jackknife(dataset, opts, solve)
+        if choice is None:
+            choice = ModelChoice("errors-in-variables", (), 0, "not chosen: too few samples for a jackknife")
+        elif progress is not None:
             progress.line(f"arm model: {choice.chosen}")
+    else:
+        out, res = _solve_once(dataset, opts, initial, progress)
+    if choice is not None:
+        out.extra["arm_model_choice"] = choice.to_dict()
+    cv = cross_validated(dataset, res.jackknife_folds, out, res.cameras, opts.board_mount)
+    if cv is not None:
+        out.extra["cross_validation"] = cv.to_dict()
+    return out
+
+
+def _initial(dataset, opts, initial_guess) -> dict:
+    """The seeds ``(X0, Y0)`` of the first wrist and fixed camera, per camera name."""
     initial = {}
     if initial_guess is not None:
         X0, Y0 = initial_guess
@@ -117,17 +138,20 @@ def solve_image_level(dataset, initial_guess=None, options=None, progress=None, 
             initial[w] = np.asarray(X0, dtype=float)
         if f:
             initial[f] = np.asarray(Y0, dtype=float)
+    return initial
+
+
+def _solve_once(dataset, opts, initial: dict, progress):
+    """``(CalibrationResult deployed with the reported poses, BundleResult)`` of one bundle adjustment."""
+    from hybrid_handeye.calibrate.bundle import bundle_adjust
+    from hybrid_handeye.calibrate.result import deploy_with_reported_poses
+
     res = bundle_adjust(dataset, opts, initial=initial, progress=progress)
     out = res.to_calibration_result(dataset, method="auto")
     out.extra = {"solver": IMAGE_SOLVER, **out.extra}
-    if choice is not None:
-        out.extra["arm_model_choice"] = choice.to_dict()
     out.record = bundle_record(res, dataset)
     deploy_with_reported_poses(out)  # matrix: the transforms that go with the controller's reported poses
-    cv = cross_validated(dataset, res.jackknife_folds, out, res.cameras, opts.board_mount)
-    if cv is not None:
-        out.extra["cross_validation"] = cv.to_dict()
-    return out
+    return out, res
 
 
 def bundle_record(res, dataset):

@@ -148,9 +148,9 @@ def test_the_choice_is_stated_in_the_result_and_intrinsics_off_are_still_named()
     K[1, 1] *= 1.003
     ds.cameras = {n: dataclasses.replace(c, intrinsics=CameraIntrinsics(intr.size, K, intr.dist))
                   for n, c in ds.cameras.items()}
-    res = solve_image_level(ds, None, BO(empirical_sigma=False), choose_arm_model=True)
+    res = solve_image_level(ds, None, BO(), choose_arm_model=True)
     choice = res.extra["arm_model_choice"]
-    assert choice["chosen"] in CANDIDATES and set(choice["candidates"]) == set(CANDIDATES)
+    assert choice["chosen"] in CANDIDATES and set(choice["candidates"]) == {"exact", "errors-in-variables"}
     assert any("do not fit the rig file's intrinsics" in w and "camera 'wrist'" in w for w in res.warnings)
     assert f"arm model: {choice['chosen']}, chosen because" in summary(res, None)
 
@@ -177,3 +177,30 @@ def test_the_smooth_model_deploys_the_transform_that_goes_with_the_reported_pose
         physical = dataclasses.replace(res, cameras={**res.cameras, n: dataclasses.replace(cam, T=cam.T_physical)})
         through_reported = predict_held_out(ds, everything, physical).cameras[n].rms_px
         assert deployed.cameras[n].rms_px < 0.8 * through_reported, (n, deployed.cameras[n].rms_px, through_reported)
+
+
+def test_the_jackknife_choice_takes_exact_for_exact_poses_and_errors_in_variables_for_a_noisy_arm(exact_arm):
+    """``--arm-model choose`` (calibrate/pipeline.py): each candidate judged by its own jackknife's
+    prediction of the samples it left out, no solve beyond the candidates'; the result is the
+    chosen candidate's solve, its cross-validated prediction beside it."""
+    from hybrid_handeye.calibrate.pipeline import solve_image_level
+
+    noisy, _ = perturb_tcp(exact_arm, 0.5e-3, np.radians(0.05), rng=5)
+    for ds, want in ((exact_arm, "exact"), (noisy, "errors-in-variables")):
+        res = solve_image_level(ds, None, BundleOptions(), choose_arm_model=True)
+        c = res.extra["arm_model_choice"]
+        assert c["chosen"] == want, c
+        assert set(c["candidates"]) == {"exact", "errors-in-variables"} and "jackknife solves" in c["why"]
+        assert ("robot_translation_mm_tool_xyz" in res.extra["noise"]) == (want != "exact")  # the chosen's solve
+        assert res.extra["cross_validation"]["folds"] >= 5
+    other = next(v for n, v in c["candidates"].items() if n != "errors-in-variables")
+    assert other["prediction_rms_px"] > c["candidates"]["errors-in-variables"]["prediction_rms_px"]
+    assert other["z_vs_chosen"] > 1.0
+
+
+def test_without_the_jackknife_the_arm_model_is_not_chosen(exact_arm):
+    from hybrid_handeye.calibrate.pipeline import solve_image_level
+
+    res = solve_image_level(exact_arm, None, OPTS, choose_arm_model=True)  # OPTS: no jackknife
+    c = res.extra["arm_model_choice"]
+    assert c["chosen"] == "errors-in-variables" and "--no-empirical-sigma" in c["why"]

@@ -157,8 +157,9 @@ def _paired_z(a: np.ndarray, b: np.ndarray) -> float:
     return w / float(np.sqrt(n * (n + 1) * (2 * n + 1) / 6.0))
 
 
-def choose(misfit: dict[str, dict[int, float]], k: int) -> ModelChoice:
-    """The rule of the module docstring over :func:`cross_validate`'s misfits."""
+def choose(misfit: dict[str, dict[int, float]], k: int, how: str | None = None) -> ModelChoice:
+    """The rule of the module docstring over :func:`cross_validate`'s misfits (``how``: the folds
+    in words; default ``k``-fold)."""
     names = [n for n in CANDIDATES if n in misfit and misfit[n]]
     if not names:
         return ModelChoice(next(iter(CANDIDATES)), (), k, "no view could be predicted; the simplest model")
@@ -172,7 +173,8 @@ def choose(misfit: dict[str, dict[int, float]], k: int) -> ModelChoice:
     scores = tuple(ModelScore(n, rms[n], len(views), None if n == chosen else _paired_z(mse[n], mse[chosen]))
                    for n in names)
     others = ", ".join(f"{s.name} {s.rms_px:.3f} px (z {s.z_vs_chosen:+.1f})" for s in scores if s.name != chosen)
-    head = f"its held-out views' median RMS is {rms[chosen]:.3f} px ({len(views)} views, {k}-fold) against {others}"
+    folds = how or f"{k}-fold"
+    head = f"its held-out views' median RMS is {rms[chosen]:.3f} px ({len(views)} views, {folds}) against {others}"
     if chosen == names[0]:
         why = f"{head}: no more complex model predicts better by {MIN_Z:g} standard error (Wilcoxon), fewest unknowns"
     else:
@@ -183,3 +185,44 @@ def choose(misfit: dict[str, dict[int, float]], k: int) -> ModelChoice:
 def choose_model(dataset, opts, k: int = FOLDS) -> ModelChoice:
     """Cross-validate every candidate on ``dataset`` with ``opts`` (a BundleOptions) and choose."""
     return choose(cross_validate(dataset, opts, k=k), k)
+
+
+DEPLOYED_CHOICE = ("exact", "errors-in-variables")  # --arm-model choose: the models whose deployed transforms differ
+
+
+def choose_by_jackknife(dataset, opts, solve, names=DEPLOYED_CHOICE):
+    """``(choice, (result, bundle result) of the chosen)``: each candidate solved in full by
+    ``solve`` (BundleOptions -> its deployed CalibrationResult and BundleResult) and judged by its
+    own jackknife's prediction of the samples each of its solves left out (calibrate/validation.py
+    ``cross_validated``: the deployed transform through the reported poses), chosen by
+    :func:`choose`'s rule; no solve beyond the candidates' own. The choice is None when a candidate
+    has no jackknife (too few samples); then the last candidate's solve is returned."""
+    from hybrid_handeye.calibrate.validation import cross_validated
+
+    solved, misfit, refused, folds = {}, {}, {}, 0
+    for n in names:
+        try:
+            out, res = solve(dataclasses.replace(opts, **{**CANDIDATES[n], "empirical_sigma": True}))
+        except CalibrationInputError as exc:  # this model cannot explain the data (e.g. the board's scale)
+            if n == names[-1] and not solved:
+                raise
+            refused[n] = str(exc).split(". ")[0]
+            continue
+        solved[n] = (out, res)
+        cv = cross_validated(dataset, res.jackknife_folds, out, res.cameras, opts.board_mount)
+        if cv is not None:
+            folds = cv.folds
+            misfit[n] = {(c.camera, s): r * r for c in cv.cameras.values() for s, r in c.view_rms_px}
+    if len(misfit) < len(solved) or not misfit:
+        return None, solved[list(solved)[-1]]
+    if len(solved) == 1:
+        (n, m), = misfit.items()
+        rms = float(np.median(np.sqrt(list(m.values()))))
+        return ModelChoice(n, (ModelScore(n, rms, len(m), None),), folds, "the only model that explains the data: " +
+                           "; ".join(f"{k} refused: {why}" for k, why in refused.items())), solved[n]
+    common = set.intersection(*(set(m) for m in misfit.values()))
+    choice = choose({n: {i: m[i] for i in common} for n, m in misfit.items()}, folds, f"{folds} jackknife solves")
+    if refused:
+        choice = dataclasses.replace(choice, why=choice.why + "; " + "; ".join(
+            f"{n} refused: {why}" for n, why in refused.items()))
+    return choice, solved[choice.chosen]
