@@ -69,7 +69,8 @@ def add_arguments(parser) -> None:
                      help="take the arm's poses (T_base_tcp) as exact; default: each is an observation whose noise "
                           "(robot translation and rotation) is estimated with the pixel noise")
     img.add_argument("--arm-model", choices=("choose", "exact", "errors-in-variables", "smooth"), default=None,
-                     help="the arm's error model: choose (by cross-validated prediction of held-out views), exact "
+                     help="the arm's error model: choose (exact or errors-in-variables, by each one's jackknife "
+                          "prediction of the samples it left out), exact "
                           "(= --no-robot-error), errors-in-variables (default: each arm pose an observation) or "
                           "smooth (beside that, an error field smooth over the workspace, no joints needed)")
     img.add_argument("--kinematics", choices=("auto", "estimate", "consider", "off"), default=None,
@@ -346,6 +347,7 @@ def summary(result, written: Path) -> str:
     if loop is not None:
         lines.append(f"  residual AXB vs YC: RMS {loop.translation_mm_rms:.3f} mm, {loop.rotation_deg_rms:.4f} deg "
                      f"(max {loop.translation_mm_max:.3f} mm, {loop.rotation_deg_max:.4f} deg)")
+    lines.extend(validation_lines(result.extra.get("cross_validation")))
     lines.extend(validation_lines(result.extra.get("validation")))
     for w in result.warnings:
         lines.append(f"  warning: {w}")
@@ -357,8 +359,12 @@ def validation_lines(val: dict | None) -> list[str]:
     beside what the 1-sigma predicts."""
     if not val:
         return []
-    out = [f"  held-out prediction ({len(val['held_out_samples'])} samples the solve did not use: "
-           f"{', '.join(map(str, val['held_out_samples']))}):"]
+    if "folds" in val:  # the cross-validation of calibrate.validation.cross_validated
+        out = [f"  prediction of new views (cross-validated: each sample predicted by one of {val['folds']} "
+               "jackknife solves that left it out, from its reported arm pose):"]
+    else:
+        out = [f"  held-out prediction ({len(val['held_out_samples'])} samples the solve did not use: "
+               f"{', '.join(map(str, val['held_out_samples']))}):"]
     for name, c in val["cameras"].items():
         line = f"    {name:<8} {c['views']} views: RMS {c['rms_px']:.3f} px, {c['rms_mm']:.3f} mm at the board"
         if c.get("predicted_rms_px") is not None:
