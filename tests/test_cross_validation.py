@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from hybrid_handeye.calibrate.bundle import BundleOptions, bundle_adjust
 from hybrid_handeye.calibrate.pipeline import solve_image_level
-from hybrid_handeye.calibrate.synthetic import simulate
 from hybrid_handeye.calibrate.validation import Split, cross_validated, predict_held_out, subset
 
 from tests.support.robot_error import perturb_tcp
+from tests.support.synthetic import simulate
 
 
 @pytest.fixture(scope="module")
