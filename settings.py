@@ -25,6 +25,7 @@ This module imports no layer of the project: every layer may use it.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import functools
 import math
 import types
@@ -77,7 +78,7 @@ def parse_section(cls, section: Mapping | None, where: str, *, error: type[Excep
     unknown = sorted(str(k) for k in section if k not in fields)
     if unknown:
         section_name = f"the {prefix.rstrip('.')} section" if prefix else "this section"
-        listed = ", ".join(prefix + u for u in unknown)
+        listed = ", ".join(prefix + u + _did_you_mean(u, fields) for u in unknown)
         problems.append(error(f"{where}: unknown key{'s' if len(unknown) > 1 else ''} {listed}; {section_name} takes "
                               f"{', '.join(fields)}."))
     values = {}
@@ -93,6 +94,12 @@ def parse_section(cls, section: Mapping | None, where: str, *, error: type[Excep
             problems.append(exc)
     raise_all(problems, where, error)
     return cls(**values) if base is None else dataclasses.replace(base, **values)
+
+
+def _did_you_mean(key: str, known) -> str:
+    """`` (did you mean groups?)`` for a misspelt key with a close known one, else ``""``."""
+    close = difflib.get_close_matches(key, list(known), n=1)
+    return f" (did you mean {close[0]}?)" if close else ""
 
 
 @functools.cache

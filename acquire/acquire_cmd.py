@@ -30,14 +30,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     from hybrid_handeye.acquire.errors import SessionError
     from hybrid_handeye.acquire.session import run_session
-    from hybrid_handeye.recordings.rig import load_rig
+    from hybrid_handeye.acquire.settings import load_session_rig
 
     if not args.out and not args.resume and not args.dry_run:
         raise SessionError("give --out REC.mcap for a new recording, --resume REC.mcap to continue one, or "
                            "--dry-run to only see the plan.")
     if args.out and args.resume:
         raise SessionError("give either --out (a new recording) or --resume (continue one), not both.")
-    rig = load_rig(args.rig)
+    rig = load_session_rig(args.rig, freedrive=True if args.freedrive else None)  # every problem in one run
     progress = (lambda line: None) if args.quiet else (lambda line: print(line, flush=True))
     with live_options.live_view(args.view, args.foxglove, progress, args.view_host, cameras=list(rig.cameras)) as live:
         summary = run_session(rig, args.out, move=True if args.move else None, dry_run=args.dry_run,

@@ -59,17 +59,19 @@ class CaptureSettings:
     detector: dict = setting({})  # OpenCV detector settings (calibrate.detect)
 
     @classmethod
-    def from_section(cls, section: dict | None, board_corners: int, simulated: bool,
+    def from_section(cls, section: dict | None, board_corners: int | None, simulated: bool,
                      where: str = "rig file") -> CaptureSettings:
         """The rig file's ``capture:`` mapping (a null value means the default) for a board with
-        ``board_corners`` inner corners; raises :class:`SessionError` naming the key."""
+        ``board_corners`` inner corners (None: a board section that is itself wrong, the keys
+        checked alone); raises :class:`SessionError` naming the key."""
         if isinstance(section, dict):
             section = {k: v for k, v in section.items() if v is not None}
-        base = cls(min_corners=max(6, math.ceil(0.4 * board_corners)), settle_s=0.02 if simulated else 0.5)
+        corners = 6 if board_corners is None else board_corners
+        base = cls(min_corners=max(6, math.ceil(0.4 * corners)), settle_s=0.02 if simulated else 0.5)
         s = parse_section(cls, section, where, error=SessionError, prefix="capture.", base=base)
         if s.min_corners < 4:
             raise SessionError(f"{where}: capture.min_corners must be at least 4 (PnP needs 4 corners).")
-        if s.min_corners > board_corners:
+        if board_corners is not None and s.min_corners > board_corners:
             raise SessionError(f"{where}: capture.min_corners is {s.min_corners} but the board has only "
                                f"{board_corners} inner corners, so no view could pass; lower it (default: 40% of "
                                "the board) or check the board section.")

@@ -71,13 +71,11 @@ class Session(GroupMoves):
         self.continue_hint = continue_hint  # path -> how to go on after a stop (the demo has no --resume)
         self.where = where = rig_where(rig)
         self.simulated = rig.is_simulated
-        settings = acquire_settings(rig)  # parsed once, here at the edge (a misspelt key refused)
+        settings = acquire_settings(rig, freedrive)  # parsed once, here at the edge (a misspelt key refused)
         self.plan_settings, self.capture_settings = settings.plan, settings.capture
         self.limits, self.session_settings = settings.motion, settings.session
         self.kinematic_accuracy = settings.kinematic_accuracy  # the live 1-sigma's share of the arm
         self.mode = "freedrive" if freedrive else ("auto" if freedrive is False else self.plan_settings.mode)
-        if self.mode == "auto":
-            settings.check_plan_fits_motion(where)
         self.allowed = bool(self.simulated or move or (move is None and self.limits.allow))
         if move is False and not self.simulated:
             self.allowed = False

@@ -19,7 +19,7 @@ from hybrid_handeye.calibrate.solve_record import SolveRecord
 from hybrid_handeye.recordings.calibration_file import read_calibration_file, write_calibration_file
 from hybrid_handeye.recordings.errors import RecordingError
 from hybrid_handeye.recordings.model import plain
-from hybrid_handeye.recordings.rig import yaml_problem
+from hybrid_handeye.yaml_text import yaml_problem
 
 
 def sigma_of_covariance(cov: np.ndarray) -> dict[str, float]:

@@ -72,6 +72,7 @@ from dataclasses import dataclass
 
 from hybrid_handeye.drivers.base import Camera, Robot
 from hybrid_handeye.drivers.errors import DriverError
+from hybrid_handeye.settings import gather, raise_all
 
 ROBOT_DRIVERS = {"sim": None, "ur": ("hybrid_handeye.drivers.ur", "URRobot")}
 CAMERA_DRIVERS = {
@@ -167,6 +168,68 @@ def camera_class(driver: str, name: str = ""):
     return _load(CAMERA_DRIVERS[driver], f"camera '{name}'", driver)
 
 
+def check_rig_drivers(raw_rig: dict, where: str = "rig file") -> None:
+    """Every problem a driver would find in the rig's ``robot`` and ``cameras`` sections, named
+    in one :class:`DriverError` (:func:`settings.gather`) before anything is built: each driver
+    name, each camera's unknown keys (:func:`check_camera_keys`), a simulated camera's mount, true
+    pose, intrinsics and ``sim`` settings, and the robot's settings (``robot.sim`` of a simulated
+    or emulated arm, a UR's ``robot`` section). Hardware cameras' own values are checked when
+    they are built. ``where`` opens the messages (the file)."""
+    if not isinstance(raw_rig, dict):
+        raise DriverError(f"{where}: expected a mapping with 'board', 'robot' and 'cameras' sections.")
+    cams_cfg = raw_rig.get("cameras") or {}
+    if not isinstance(cams_cfg, dict):
+        cams_cfg = {}  # the rig parser names it
+    parsers = {"robot": lambda: _check_robot(raw_rig, where)}
+    parsers.update({f"camera {name}": (lambda n=str(name), c=cfg: _check_camera(n, c, where))
+                    for name, cfg in cams_cfg.items()})
+    gather(parsers, where, DriverError, (DriverError,))
+
+
+def _check_camera(name: str, cfg, where: str) -> None:
+    if not isinstance(cfg, dict):
+        raise DriverError(f"{where}: camera '{name}' must be a mapping with mount, driver, ...")
+    driver = _driver_name(cfg, f"camera '{name}'", CAMERA_DRIVERS)
+    checks = {"keys": lambda: _check_camera_keys(name, cfg, driver)}
+    if driver == "sim":
+        checks["settings"] = lambda: camera_class("sim").parse_config(name, cfg)
+    gather(checks, where, DriverError, (DriverError,))
+
+
+def _check_robot(raw_rig: dict, where: str) -> None:
+    from hybrid_handeye.drivers.sim.robot_settings import SimRobotSettings
+
+    robot_cfg = raw_rig.get("robot") or {}
+    if not isinstance(robot_cfg, dict):
+        raise DriverError(f"{where}: 'robot' must be a mapping such as {{driver: sim}}, got {robot_cfg!r}.")
+    driver = _driver_name(robot_cfg, "robot", ROBOT_DRIVERS)
+    if driver == "sim":
+        SimRobotSettings.parse(robot_cfg)
+        return
+    from hybrid_handeye.drivers.ur_settings import URSettings
+
+    cams = raw_rig.get("cameras") if isinstance(raw_rig.get("cameras"), dict) else {}
+    sims = [str(n) for n, c in cams.items() if isinstance(c, dict) and c.get("driver", "sim") == "sim"]
+
+    def arm():  # the emulated arm behind simulated cameras, or no simulated camera at all
+        if _emulated_ur(robot_cfg, bool(sims)):
+            from hybrid_handeye.drivers.sim.emulated import emulator_rig
+
+            SimRobotSettings.parse(emulator_rig(raw_rig)["robot"])
+        elif sims:
+            raise DriverError(_sim_cameras_refused(sims[0], driver))
+
+    gather({"robot": lambda: URSettings.parse(robot_cfg), "arm": arm}, where, DriverError, (DriverError,))
+
+
+def _sim_cameras_refused(camera: str, robot_driver: str) -> str:
+    return (f"rig file: camera '{camera}' has driver: sim (the default), but the robot has "
+            f"driver: {robot_driver}; simulated cameras work with the simulated robot, or with a UR "
+            "arm emulated on this machine (robot.host a loopback address such as 127.0.0.1, "
+            "handeye sim-robot --rig RIG). Set "
+            f"cameras.{camera}.driver to oak or opencv, or robot.driver to sim.")
+
+
 def check_camera_keys(raw_rig: dict, where: str = "rig file") -> None:
     """Refuse a key that no layer reads in a ``cameras.<name>`` section: each driver's class lists
     its whole key set (``KEYS``: the common mount, driver, intrinsics and its own), and any other
@@ -176,15 +239,18 @@ def check_camera_keys(raw_rig: dict, where: str = "rig file") -> None:
 
     Called where a rig is parsed for a session (before anything connects or moves), by
     :func:`build_rig_drivers` and by :func:`emulator_robot`; never on the rig a recording keeps
-    (an earlier version's recording stays readable). ``where`` opens the message (the file)."""
+    (an earlier version's recording stays readable), through :func:`check_rig_drivers`. Every
+    unknown key of every camera is named in one error. ``where`` opens the message (the file)."""
     cams_cfg, cam_drivers = _camera_drivers(raw_rig)
-    for name, cfg in cams_cfg.items():
-        name = str(name)
-        driver = cam_drivers[name]
-        own = camera_class(driver, name).KEYS
-        unknown = sorted(str(k) for k in cfg if str(k) not in own)
-        if unknown:
-            raise DriverError(f"{where}: " + _unknown_camera_key(name, driver, "driver" in cfg, unknown[0], own))
+    gather({str(name): (lambda n=str(name), c=cfg: _check_camera_keys(n, c, cam_drivers[n]))
+            for name, cfg in cams_cfg.items()}, where, DriverError, (DriverError,))
+
+
+def _check_camera_keys(name: str, cfg: dict, driver: str) -> None:
+    own = camera_class(driver, name).KEYS
+    unknown = sorted(str(k) for k in cfg if str(k) not in own)
+    raise_all([DriverError(_unknown_camera_key(name, driver, "driver" in cfg, k, own)) for k in unknown],
+              "rig file", DriverError)
 
 
 def _unknown_camera_key(name: str, driver: str, stated: bool, key: str, own: tuple[str, ...]) -> str:
@@ -217,20 +283,16 @@ def build_rig_drivers(raw_rig: dict) -> RigDrivers:
     """The robot and camera drivers of a rig (see the module docstring). Raises DriverError for
     an unknown driver name or camera key (:func:`check_camera_keys`, before anything is built), a
     simulated camera on a real robot, or bad simulation settings."""
+    check_rig_drivers(raw_rig)  # every problem of the robot and camera sections at once
     cams_cfg, cam_drivers = _camera_drivers(raw_rig)
     robot_cfg = raw_rig.get("robot") or {}
     if not isinstance(robot_cfg, dict):
         raise DriverError(f"rig file: 'robot' must be a mapping such as {{driver: sim}}, got {robot_cfg!r}.")
     robot_driver = _driver_name(robot_cfg, "robot", ROBOT_DRIVERS)
-    check_camera_keys(raw_rig)
     sims = [n for n, d in cam_drivers.items() if d == "sim"]
     emulated = robot_driver == "ur" and _emulated_ur(robot_cfg, bool(sims))
     if robot_driver != "sim" and sims and not emulated:
-        raise DriverError(f"rig file: camera '{sims[0]}' has driver: sim (the default), but the robot has "
-                          f"driver: {robot_driver}; simulated cameras work with the simulated robot, or with a UR "
-                          "arm emulated on this machine (robot.host a loopback address such as 127.0.0.1, "
-                          "handeye sim-robot --rig RIG). Set "
-                          f"cameras.{sims[0]}.driver to oak or opencv, or robot.driver to sim.")
+        raise DriverError(_sim_cameras_refused(sims[0], robot_driver))
 
     world = operator = None
     if robot_driver == "sim" or emulated:
@@ -288,7 +350,7 @@ def _emulated_ur(robot_cfg: dict, sim_cameras: bool) -> bool:
     return loopback and sim_cameras
 
 
-def emulator_robot(raw_rig: dict):
+def emulator_robot(raw_rig: dict, where: str = "rig file"):
     """The arm the emulated controller of ``raw_rig`` runs (``handeye sim-robot --rig``): a
     real-time :class:`SimRobot` with the rig's ``robot.sim`` settings, started exactly where a
     session's simulated cameras expect it (:mod:`drivers.sim.emulated`)."""
@@ -296,8 +358,7 @@ def emulator_robot(raw_rig: dict):
 
     if not isinstance(raw_rig, dict):
         raise DriverError("rig file: expected a mapping with 'board', 'robot' and 'cameras' sections.")
-    if raw_rig.get("cameras"):
-        check_camera_keys(raw_rig)  # every camera of the rig, before the simulated ones are picked out
+    check_rig_drivers(raw_rig, where)  # every camera of the rig, before the simulated ones are picked out
     sim_rig = emulator_rig(raw_rig)
     if not sim_rig["cameras"]:  # no simulated camera decides a start pose: the rig's start_joints or the default
         from hybrid_handeye.drivers.sim.robot import SimRobot

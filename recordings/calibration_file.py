@@ -21,7 +21,7 @@ import numpy as np
 import yaml
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.recordings.errors import RecordingError
-from hybrid_handeye.recordings.rig import yaml_problem
+from hybrid_handeye.yaml_text import yaml_problem
 
 CALIBRATION_FILE = "calibration.yaml"
 FIX = "give the calibration.yaml that `handeye calibrate` wrote"

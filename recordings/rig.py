@@ -21,7 +21,8 @@ from hybrid_handeye import transforms as tf
 from hybrid_handeye.board_geometry import BoardSpec, parse_board
 from hybrid_handeye.intrinsics import CameraIntrinsics
 from hybrid_handeye.recordings.errors import RigFileError
-from hybrid_handeye.settings import gather, parse_section, setting
+from hybrid_handeye.settings import gather, parse_section, problems_of, raise_all, setting
+from hybrid_handeye.yaml_text import duplicate_keys, locate_all, yaml_problem
 
 MOUNTS = ("wrist", "fixed")
 
@@ -94,11 +95,16 @@ def load_rig(path: str | Path) -> Rig:
 
 
 def parse_rig(text: str | dict, path: Path | None = None) -> Rig:
+    """The rig file ``text`` (or its parsed mapping); raises one :class:`RigFileError` naming
+    every problem of the board, the cameras, the robot section and every key given twice, each
+    with its line when ``text`` is the file's text (:func:`rig_file_error`). The error keeps the
+    parsed mapping as ``raw`` (None when the text is no YAML mapping), so that a session's checks
+    can add their problems to the same report (``acquire.settings.load_session_rig``)."""
     where = f"rig file {path}" if path else "rig file"
     if isinstance(text, dict):
-        raw = copy.deepcopy(text)
+        raw, duplicates = copy.deepcopy(text), []
     else:
-        refuse_duplicate_keys(text, where)
+        duplicates = duplicate_keys(text, where)
         try:
             raw = yaml.safe_load(text)
         except yaml.YAMLError as exc:
@@ -116,50 +122,34 @@ def parse_rig(text: str | dict, path: Path | None = None) -> Rig:
         if raw.get("robot") is not None and not isinstance(raw.get("robot"), dict):
             raise RigFileError(f"{where}: 'robot' must be a mapping such as {{driver: sim}}.")
 
-    # the board's, every camera's and the robot's problems are reported together
-    parsers = {"board": lambda: parse_board(raw.get("board"), where, RigFileError), "robot": robot}
+    # every key given twice, the board's, every camera's and the robot's problems are reported together
+    parsers = {"duplicate keys": lambda: raise_all([RigFileError(d) for d in duplicates], where, RigFileError),
+               "board": lambda: parse_board(raw.get("board"), where, RigFileError), "robot": robot}
     if not isinstance(cams_raw, dict) or not cams_raw:
         parsers["cameras"] = no_cameras
     else:
         parsers.update({f"camera {name}": (lambda n=str(name), c=c: _parse_camera(n, c, where))
                         for name, c in cams_raw.items()})
-    parsed = gather(parsers, where, RigFileError, (RigFileError,))
+    try:
+        parsed = gather(parsers, where, RigFileError, (RigFileError,))
+    except RigFileError as exc:
+        error = rig_file_error([exc], where, text if isinstance(text, str) else None)
+        error.raw = raw
+        raise error from None
     cameras = {k.removeprefix("camera "): v for k, v in parsed.items() if k.startswith("camera ")}
     return Rig(board=parsed["board"], cameras=cameras, raw=raw, path=path)
 
 
-def refuse_duplicate_keys(text: str, where: str, error=RigFileError) -> None:
-    """Raise ``error`` naming the line of a key given twice in one mapping of the YAML ``text``
-    (two ``wrist:`` cameras, two ``mount:`` keys): YAML keeps only the last one, without a word."""
+def rig_file_error(errors: list[BaseException], where: str, text: str | None, error=RigFileError) -> Exception:
+    """One ``error`` listing every problem of ``errors`` (each may stand for several,
+    :func:`settings.problems_of`), opened by ``where`` (the file) and, with the file's ``text``,
+    by the line of the key it names (:func:`yaml_text.locate_all`)."""
+    problems = locate_all([p for exc in errors for p in problems_of(exc)], where, text)
     try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-    except yaml.YAMLError:
-        return  # the parse reports it
-    stack = [(root, ())]
-    while stack:
-        node, path = stack.pop()
-        if isinstance(node, yaml.SequenceNode):
-            stack += [(n, (*path, f"[{i}]")) for i, n in enumerate(node.value)]
-        if not isinstance(node, yaml.MappingNode):
-            continue
-        first: dict[str, int] = {}
-        for key_node, value_node in node.value:
-            key, line = str(key_node.value), key_node.start_mark.line + 1
-            if isinstance(key_node, yaml.ScalarNode) and key in first:
-                inside = f" in '{'.'.join(path)}'" if path else " at the top level"
-                fix = (f"two cameras named '{key}'? Give each camera its own name" if path == ("cameras",) else
-                       "keep one of them")
-                raise error(f"{where}, line {line}: the key '{key}' is given twice{inside} (first at line "
-                            f"{first[key]}); YAML would keep only the last one. Fix: {fix}.")
-            first.setdefault(key, line)
-            stack.append((value_node, (*path, key)))
-
-
-def yaml_problem(exc: yaml.YAMLError) -> str:
-    """PyYAML's error in one line: what is wrong and where (1-based line and column)."""
-    mark = getattr(exc, "problem_mark", None)
-    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-    return f"{getattr(exc, 'problem', None) or 'a syntax error'}{where}"
+        raise_all([error(p) for p in problems], where, error)
+    except error as exc:
+        return exc
+    raise ValueError("rig_file_error: no problem to report")
 
 
 def parse_intrinsics(d, where: str) -> CameraIntrinsics:

@@ -12,7 +12,7 @@ import pytest
 import yaml
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.acquire.cli import main
-from hybrid_handeye.acquire.errors import RigSettingError, SessionError, SessionStopped
+from hybrid_handeye.acquire.errors import SessionError, SessionStopped
 from hybrid_handeye.acquire.faults import FaultGuard
 from hybrid_handeye.acquire.session import Session
 from hybrid_handeye.drivers.base import RobotState
@@ -112,7 +112,7 @@ def test_resume_of_a_missing_or_foreign_file_fails_before_connecting(tmp_path, c
     (lambda r: r["cameras"]["fixed"].__setitem__("mount", "wrist"), "cameras.fixed.mount"),
     (lambda r: r["cameras"].pop("fixed"), "fixed"),
     (lambda r: r["cameras"]["wrist"]["true_pose"][0].__setitem__(3, 0.01), "cameras.wrist.true_pose"),
-    (lambda r: r.__setitem__("robot", {"driver": "ur", "host": "10.0.0.2"}), "robot"),
+    (lambda r: r.__setitem__("robot", {"driver": "ur", "host": "127.0.0.2"}), "robot"),  # the emulated UR
     (lambda r: r["cameras"]["wrist"].__setitem__("device_id", "sim-other"), "cameras.wrist.device_id"),
 ])
 def test_resume_with_a_different_rig_is_refused(tmp_path, capsys, no_drivers, change, field):
@@ -332,12 +332,13 @@ def test_a_bad_driver_setting_names_the_rig_file(tmp_path, capsys):
     raw["robot"]["sim"]["tiem_scale"] = 5
     rc, rig = _cli(tmp_path, raw, "--dry-run")
     err = " ".join(capsys.readouterr().err.split())
-    assert rc == 2 and f"rig file {rig}: unknown key robot.sim.tiem_scale" in err
+    line = next(i for i, text in enumerate(Path(rig).read_text().splitlines(), 1) if "tiem_scale:" in text)
+    problem = "unknown key robot.sim.tiem_scale (did you mean time_scale?)"
+    assert rc == 2 and f"rig file {rig}: line {line}: {problem}" in err
     assert "rig file: " not in err and "Traceback" not in err  # named once, by the session
-    with pytest.raises(RigSettingError) as info:  # the session's error, with the file as a field
-        Session(parse_rig(raw, path=Path(rig)), None, dry_run=True, progress=lambda line: None).run()
-    assert info.value.where == f"rig file {rig}" and info.value.problem.startswith("unknown key robot.sim.tiem_scale")
-    assert isinstance(info.value.__cause__, DriverError) and str(info.value.__cause__).startswith("rig file: unknown")
+    with pytest.raises(SessionError) as info:  # the session refuses it where it parses the rig, before any driver
+        Session(parse_rig(raw, path=Path(rig)), None, dry_run=True, progress=lambda line: None)
+    assert str(info.value).startswith(f"rig file {rig}: {problem}")
 
 
 def test_freedrive_nobody_moves_ends_with_a_freedrive_message(tmp_path):

@@ -104,6 +104,11 @@ def test_every_shipped_rig_passes():
         check_camera_keys(raw)
 
 
+def _line_of(path, key: str) -> int:
+    """The 1-based line of the rig file ``path`` that opens with ``key`` (after the indentation)."""
+    return next(i for i, line in enumerate(path.read_text().splitlines(), 1) if line.strip().startswith(key))
+
+
 def test_acquire_refuses_the_typo_with_exit_2_and_no_traceback(tmp_path, capsys, monkeypatch):
     from hybrid_handeye.drivers import factory
 
@@ -114,7 +119,9 @@ def test_acquire_refuses_the_typo_with_exit_2_and_no_traceback(tmp_path, capsys,
     out = tmp_path / "X.mcap"
     assert cli.main(["acquire", "--rig", str(rig), "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert f"rig file {rig}: unknown key cameras.wrist.exposur_us" in err and "did you mean exposure_us?" in err
+    line = _line_of(rig, "exposur_us:")  # the message names the file and the key's line
+    assert f"rig file {rig}: line {line}: unknown key cameras.wrist.exposur_us" in err
+    assert "did you mean exposure_us?" in err
     assert "Traceback" not in err and not out.exists()
     assert cli.main(["acquire", "--rig", str(rig), "--dry-run"]) == 2
 
@@ -134,7 +141,7 @@ def test_an_unknown_section_is_refused_before_anything_is_built(tmp_path, capsys
     out = tmp_path / "X.mcap"
     assert cli.main(["acquire", "--rig", str(rig), "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert f"rig file {rig}: unknown section 'plann' (did you mean plan?)" in err
+    assert f"rig file {rig}: line {_line_of(rig, 'plann:')}: unknown section 'plann' (did you mean plan?)" in err
     assert all(k in err for k in RIG_SECTIONS) and "Traceback" not in err and not out.exists()
     raw["operator"] = raw.pop("plann")
     rig.write_text(yaml.safe_dump(raw))

@@ -143,7 +143,7 @@ def test_a_bad_kinematic_accuracy_in_the_rig_is_refused_before_the_session():
     raw["robot"] = {"driver": "sim", "kinematic_accuracy": {"link_mm": 0.1}}
     assert acquire_settings(parse_rig(raw)).kinematic_accuracy == KinematicAccuracy(link_mm=0.1)
     raw["robot"]["kinematic_accuracy"] = {"link": 0.1}
-    with pytest.raises(SessionError, match="unknown key robot.kinematic_accuracy.link; .* takes link_mm"):
+    with pytest.raises(SessionError, match=r"kinematic_accuracy.link \(did you mean link_mm\?\); .* takes link_mm"):
         acquire_settings(parse_rig(raw))
 
 

@@ -43,7 +43,7 @@ from hybrid_handeye import intrinsics
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.drivers.base import Camera, Frame, Intrinsics, camera_keys
 from hybrid_handeye.drivers.errors import DriverError
-from hybrid_handeye.settings import parse_section, setting
+from hybrid_handeye.settings import gather, parse_section, setting
 
 if TYPE_CHECKING:
     from hybrid_handeye.drivers.sim.world import SimWorld
@@ -89,19 +89,9 @@ class SimCamera(Camera):
     KEYS = camera_keys(None, "true_pose", "device_id", "sim")
 
     def __init__(self, name: str, cfg: dict, world: SimWorld):
-        where = f"camera '{name}'"
         cfg = dict(cfg or {})
         self.name = str(name)
-        self.mount = cfg.get("mount")
-        if self.mount not in MOUNTS:
-            raise DriverError(f"{where}: mount is {self.mount!r}; use 'wrist' or 'fixed'.")
-        if cfg.get("true_pose") is None:
-            raise DriverError(f"{where}: simulated cameras need 'true_pose' (T_tcp_{name} for a wrist camera, "
-                              f"T_base_{name} for a fixed one).")
-        self.true_pose = parse_pose(cfg["true_pose"], where)
-        self._intrinsics = parse_intrinsics(cfg.get("intrinsics"), where)
-        self.sim = parse_section(SimCameraSettings, cfg.get("sim"), "rig file", error=DriverError,
-                                 prefix=f"cameras.{name}.sim.")
+        self.mount, self.true_pose, self._intrinsics, self.sim = self.parse_config(self.name, cfg)
         self.seed = zlib.crc32(self.name.encode()) % 10000 if self.sim.seed is None else self.sim.seed
         self.exposure_s = self.sim.exposure_s
         self._device_id = str(cfg.get("device_id", f"sim-{self.name}"))
@@ -110,6 +100,31 @@ class SimCamera(Camera):
         self._connected = False
         self._failed = False
         world.attach(self)
+
+    @staticmethod
+    def parse_config(name: str, cfg: dict) -> tuple[str, np.ndarray, Intrinsics, SimCameraSettings]:
+        """The ``cameras.<name>`` section's mount, true pose, intrinsics and ``sim`` settings;
+        raises one :class:`DriverError` naming every problem of them (checked before a rig's
+        drivers are built, :func:`drivers.factory.check_rig_drivers`)."""
+        where = f"camera '{name}'"
+
+        def mount():
+            if cfg.get("mount") not in MOUNTS:
+                raise DriverError(f"{where}: mount is {cfg.get('mount')!r}; use 'wrist' or 'fixed'.")
+            return cfg["mount"]
+
+        def true_pose():
+            if cfg.get("true_pose") is None:
+                raise DriverError(f"{where}: simulated cameras need 'true_pose' (T_tcp_{name} for a wrist camera, "
+                                  f"T_base_{name} for a fixed one).")
+            return parse_pose(cfg["true_pose"], where)
+
+        parsed = gather({"mount": mount, "true_pose": true_pose,
+                         "intrinsics": lambda: parse_intrinsics(cfg.get("intrinsics"), where),
+                         "sim": lambda: parse_section(SimCameraSettings, cfg.get("sim"), "rig file", error=DriverError,
+                                                      prefix=f"cameras.{name}.sim.")},
+                        "rig file", DriverError, (DriverError,))
+        return parsed["mount"], parsed["true_pose"], parsed["intrinsics"], parsed["sim"]
 
     # ------------------------------------------------------------------ interface
     def connect(self) -> None:

@@ -129,22 +129,43 @@ PERFECT_ROBOT = {"kinematic_error": None, "reading_noise": None}
 def load_rig(path: str) -> dict:
     """A rig file as a plain mapping (``DriverError`` naming the file when it cannot be read)."""
     import yaml
+    from hybrid_handeye.yaml_text import yaml_problem
 
     try:
         with open(path, encoding="utf-8") as f:
             raw = yaml.safe_load(f)
-    except (OSError, yaml.YAMLError) as exc:
+    except yaml.YAMLError as exc:
+        raise DriverError(f"rig file {path} is not valid YAML ({yaml_problem(exc)}). Fix the syntax and "
+                          "retry.") from None
+    except (OSError, UnicodeDecodeError) as exc:
         raise DriverError(f"cannot read the rig file {path}: {exc}") from None
     if not isinstance(raw, dict):
         raise DriverError(f"{path}: a rig file is a mapping with 'board', 'robot' and 'cameras' sections.")
     return raw
 
 
+def rig_arm(path: str, raw: dict):
+    """The emulated arm of the rig file ``path`` (its mapping ``raw``), every problem of the file
+    named in one :class:`DriverError`, each key given twice and each setting with its line."""
+    from hybrid_handeye.drivers.factory import emulator_robot
+    from hybrid_handeye.settings import gather, problems_of, raise_all
+    from hybrid_handeye.yaml_text import duplicate_keys, locate_all
+
+    where = f"rig file {path}"
+    with open(path, encoding="utf-8") as f:
+        text = f.read()
+    duplicates = [DriverError(d) for d in duplicate_keys(text, where)]
+    try:
+        return gather({"duplicate keys": lambda: raise_all(duplicates, where, DriverError),
+                       "arm": lambda: emulator_robot(raw, where)}, where, DriverError, (DriverError,))["arm"]
+    except DriverError as exc:
+        raise_all([DriverError(p) for p in locate_all(problems_of(exc), where, text)], where, DriverError)
+        raise
+
+
 def _load_source(spec: str | None, sim: bool, perfect: bool = False, rig: str | None = None):
     if rig:  # the rig's emulated arm, started where its simulated cameras expect it
-        from hybrid_handeye.drivers.factory import emulator_robot
-
-        robot = emulator_robot(load_rig(rig))
+        robot = rig_arm(rig, load_rig(rig))
         robot.connect()
         return robot_state_source(robot)
     if sim:

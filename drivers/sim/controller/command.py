@@ -59,9 +59,9 @@ def run(args) -> int:
     if args.version is not None:
         version = _version(args.version)  # a bad one is refused before the arm is built
     if rig is not None:
-        from hybrid_handeye.drivers.factory import emulator_robot
+        from hybrid_handeye.drivers.sim.controller.__main__ import rig_arm
 
-        robot = emulator_robot(rig)
+        robot = rig_arm(args.rig, rig)
     else:
         robot = SimRobot({"driver": "sim", "sim": {"realtime": True}})
     if args.version is None:
