@@ -211,26 +211,43 @@ def load_bag_rig(path: str | Path) -> BagRig:
                            "(board: {type: charuco, squares: [7, 5], square_length_m: 0.04, ...}).")
     where = f"rig file {path}"
     try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+        raw = yaml.safe_load(text)
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
         problem = yaml_problem(exc) if isinstance(exc, yaml.YAMLError) else str(exc)
         raise RigFileError(f"{where} is not valid YAML ({problem}). Fix the syntax and retry.") from None
     if not isinstance(raw, dict):
         raise RigFileError(f"{where} must be a YAML mapping with a 'board' section.")
-    board = parse_board(raw.get("board"), where, RigFileError)
     cams_raw = raw.get("cameras") or {}
-    if not isinstance(cams_raw, dict):
-        raise RigFileError(f"{where}: 'cameras' must map camera names to {{topic, mount}}.")
-    cameras, intr = {}, {}
-    for name, c in cams_raw.items():
-        cam = parse_section(BagCamera, c, where, error=RigFileError, prefix=f"cameras.{name}.")
-        cameras[str(name)] = cam
-        if cam.intrinsics is not None:
-            intr[str(name)] = parse_intrinsics(cam.intrinsics, f"{where}: camera '{name}'")
-    robot = raw.get("robot") or {}
-    if not isinstance(robot, dict):
-        raise RigFileError(f"{where}: 'robot' must be a mapping such as {{model: UR5e}}.")
-    return BagRig(board=board, cameras=cameras, intrinsics=intr, robot=robot, path=path)
+
+    def cameras():
+        if not isinstance(cams_raw, dict):
+            raise RigFileError(f"{where}: 'cameras' must map camera names to {{topic, mount}}.")
+        return gather({str(n): (lambda n=n, c=c: _bag_camera(n, c, where)) for n, c in cams_raw.items()},
+                      where, RigFileError, (RigFileError,))
+
+    def robot():
+        if not isinstance(raw.get("robot") or {}, dict):
+            raise RigFileError(f"{where}: 'robot' must be a mapping such as {{model: UR5e}}.")
+        return raw.get("robot") or {}
+
+    duplicates = [RigFileError(d) for d in duplicate_keys(text, where)]
+    try:  # every key given twice, the board's, each camera's and the robot's problems together
+        parsed = gather({"duplicate keys": lambda: raise_all(duplicates, where, RigFileError),
+                         "board": lambda: parse_board(raw.get("board"), where, RigFileError),
+                         "cameras": cameras, "robot": robot}, where, RigFileError, (RigFileError,))
+    except RigFileError as exc:
+        raise rig_file_error([exc], where, text) from None
+    cams = {n: cam for n, (cam, _) in parsed["cameras"].items()}
+    intr = {n: i for n, (_, i) in parsed["cameras"].items() if i is not None}
+    return BagRig(board=parsed["board"], cameras=cams, intrinsics=intr, robot=parsed["robot"], path=path)
+
+
+def _bag_camera(name, c, where: str) -> tuple[BagCamera, CameraIntrinsics | None]:
+    cam = parse_section(BagCamera, c, where, error=RigFileError, prefix=f"cameras.{name}.")
+    if cam.intrinsics is None:
+        return cam, None
+    return cam, parse_intrinsics(cam.intrinsics, f"{where}: camera '{name}'")
 
 
 __all__ = ["BagCamera", "BagRig", "BoardSpec", "CameraIntrinsics", "CameraSpec", "Rig", "load_bag_rig", "load_rig",

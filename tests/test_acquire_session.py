@@ -199,6 +199,7 @@ def real_rig(monkeypatch):
     from hybrid_handeye.drivers.sim.camera import SimCamera
     from hybrid_handeye.drivers.sim.robot import SimRobot
     from hybrid_handeye.drivers.sim.world import SimWorld
+    from hybrid_handeye.drivers.ur_settings import URSettings
 
     built = {}
 
@@ -224,6 +225,13 @@ def real_rig(monkeypatch):
         return factory.RigDrivers(robot=robot, cameras=cams, world=world, operator=InFrontOperator(world))
 
     monkeypatch.setattr(factory, "build_rig_drivers", build)
+    real_check = factory.check_rig_drivers
+
+    def check(raw, where="rig file"):  # the rig as its drivers see it: a UR and the cameras the test simulates
+        real_check({**raw, "robot": {"driver": "sim"}}, where)
+        URSettings.parse(raw["robot"])
+
+    monkeypatch.setattr(factory, "check_rig_drivers", check)
     raw = small_rig(plan={"groups": 1, "moves_per_group": 4})
     raw["robot"] = {"driver": "ur", "host": "192.168.1.10"}
     del raw["cameras"]["fixed"]
