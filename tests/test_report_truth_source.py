@@ -15,6 +15,8 @@ from hybrid_handeye.calibrate.dataset import load_dataset
 from hybrid_handeye.calibrate.solve_options import SolveOptions
 from hybrid_handeye.recordings.rig import parse_rig
 
+from tests.support.report_residuals import assert_report_is_the_solves
+
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "recordings" / "samples" / "sim_2x10.mcap"
 
@@ -36,27 +38,10 @@ def _solved(path, out):
     return result, load_dataset(path, opts.load)
 
 
-def _check_same_as_bundle(result, dataset):
-    data = report_data.report_data_from_dataset(result, dataset)
-    rows = {r["camera"]: r for r in report_data.camera_rows(data)}
-    for name, cam in result.cameras.items():
-        # the report's per-camera RMS is the bundle's, which calibration.yaml carries
-        assert rows[name]["rms_px"] == pytest.approx(cam.extra["reprojection_rms_px"], rel=1e-9)
-    # ... and over all cameras it is the solver's final RMS (the convergence line)
-    used = [v for v in data.views if not v.outlier]
-    e = np.concatenate([v.errors_px for v in used])
-    assert np.sqrt(np.mean(e ** 2)) == pytest.approx(result.record.convergence.final_rms_px, rel=1e-6)
-    # every view's RMS is the one the solver reports for it
-    stats = {(s.camera, s.sample): s.rms_px for s in result.record.views}
-    for v in data.views:
-        assert v.rms_px == pytest.approx(stats[(v.camera, v.sample)], rel=1e-6)
-    return data
-
-
 def test_walkthrough_report_rms_is_the_bundles(walkthrough):
     path, out = walkthrough
     result, dataset = _solved(path, out)
-    data = _check_same_as_bundle(result, dataset)
+    data = assert_report_is_the_solves(result, dataset, out / "cal")
     # perfect renders: the solve's residuals are the corner noise, a small fraction of a pixel
     assert max(v.rms_px for v in data.views) < 0.3
     assert not [w for w in result.warnings if "focus" in w]
@@ -71,7 +56,7 @@ def test_walkthrough_report_rms_is_the_bundles(walkthrough):
 
 def test_shipped_recording_report_rms_is_the_bundles(tmp_path):
     result, dataset = _solved(SAMPLE, tmp_path)
-    _check_same_as_bundle(result, dataset)
+    assert_report_is_the_solves(result, dataset, tmp_path / "cal")
     assert not [w for w in result.warnings if "focus" in w]
 
 

@@ -23,6 +23,7 @@ from hybrid_handeye.recordings.reader import open_recording
 from hybrid_handeye.recordings.rig import parse_rig
 
 from tests.fakes.rtde import emulated_controller, wait_until
+from tests.support.report_residuals import assert_report_is_the_solves
 
 pytest.importorskip("rtde_control")
 
@@ -245,6 +246,22 @@ def test_move_session_solves_to_the_simulated_truth(auto):
     wrong = truth["wrist"].copy()
     wrong[:3, 3] += [0.005, 0, 0]
     assert tf.pose_error(est.X, wrong)[1] * 1e3 > 4 * est.sigma_X[1] + 2 * ARM_ERROR_MM
+
+
+def test_the_sessions_report_shows_the_solves_residuals(auto, tmp_path):
+    """The report of a session through ur_rtde: its per-camera and per-view RMS are the solve's own,
+    as calibration.yaml holds them (the report once re-estimated the board poses and showed
+    1.08 px against the bundle's 0.055 px on such a session)."""
+    from hybrid_handeye.calibrate import pipeline
+    from hybrid_handeye.calibrate.dataset import load_dataset
+    from hybrid_handeye.calibrate.solve_options import SolveOptions
+
+    out, opts = auto[4], SolveOptions()
+    result = pipeline.calibrate_path(out, tmp_path / "cal", options=opts)
+    data = assert_report_is_the_solves(result, load_dataset(out, opts.load), tmp_path / "cal")
+    assert {v.camera for v in data.views} == {"wrist", "fixed"} and len(data.views) == 16
+    # simulated renders: the solve's residuals are the corner noise, a fraction of a pixel
+    assert max(v.rms_px for v in data.views if not v.outlier) < 0.3
 
 
 def test_the_emulator_reports_through_the_calibrated_table_the_mirror_holds(auto):
