@@ -70,8 +70,8 @@ class CsvFile:
         :meth:`error`) when the first row is not the header; the rows below it are checked only after."""
         rows = self._rows()
         if not rows:
-            raise self.error(None, f"is empty (no header, no samples). The first line must be {self.header}, "
-                                   "then one row per sample.")
+            raise CalibrationInputError(f"{self._where} is empty (no header, no samples). The first line must be "
+                                        f"{self.header}, then one row per sample.")
         header = rows[0]
         check_header(*header)
         if len(rows) == 1:
@@ -97,12 +97,13 @@ class CsvFile:
                                         "permissions (or copy it somewhere readable).") from None
         wide = _wide_encoding(raw)
         if wide:
-            raise self.error(None, f"is {wide} text, not UTF-8 (a spreadsheet's 'Unicode text' export). Save "
-                                   f"{self.noun} as 'CSV UTF-8' (or plain ASCII) comma-separated text, or convert it: "
-                                   f"iconv -f {wide} -t UTF-8 {path.name} > {path.stem}_utf8.csv")
+            raise CalibrationInputError(f"{self._where} is {wide} text, not UTF-8 (a spreadsheet's 'Unicode text' "
+                                        f"export). Save {self.noun} as 'CSV UTF-8' (or plain ASCII) comma-separated "
+                                        f"text, or convert it: iconv -f {wide} -t UTF-8 {path.name} > "
+                                        f"{path.stem}_utf8.csv")
         if b"\x00" in raw[:BINARY_PROBE_BYTES]:
-            raise self.error(None, f"is a binary file, not a text CSV. Give {self.noun} as comma-separated text "
-                                   f"with the header {self.header}.")
+            raise CalibrationInputError(f"{self._where} is a binary file, not a text CSV. Give {self.noun} as "
+                                        f"comma-separated text with the header {self.header}.")
         if raw.startswith(b"\xef\xbb\xbf"):
             raw = raw[3:]
         rows: list[Row] = []

@@ -51,7 +51,7 @@ def _mm(row: str) -> str:
 
 
 @pytest.mark.parametrize("data, pattern", [
-    (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR", r"samples\.csv: is a binary file, not a text CSV.*header sample,group"),
+    (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR", r"samples\.csv is a binary file, not a text CSV.*header sample,group"),
     (_text([HEADER, ROWS[0]]) + b"1,0,0.45,-0.10,\xb5.33,0.2,2.9,0.1\n",
      r"samples\.csv, line 3: is not UTF-8 text \(byte 0xb5 at column 16\)"),
     (_text([HEADER, ROWS[0], HEADER, *ROWS[1:]]), r"samples\.csv, line 3: repeats the header row"),
@@ -66,7 +66,7 @@ def _mm(row: str) -> str:
     (_text([HEADER, "0,0,0.41,-0.12,nan,0.1,3.0,0.2"]), r"line 2: column 'z' is 'nan'; NaN and infinity"),
     (_text([HEADER, "0,0,0.41,-0.12,0.35,1e300,3.0,0.2"]), r"line 2: column 'rx' is '1e300', far out of range"),
     (_text([HEADER]), r"samples\.csv, line 1: has a header but no samples"),
-    (b"# nothing yet\n\n", r"samples\.csv: is empty"),
+    (b"# nothing yet\n\n", r"samples\.csv is empty"),
 ], ids=["binary", "non-utf8", "repeated-header", "millimetres", "repeated-row", "missing-last-value", "text",
         "group", "sample", "nan", "huge", "no-samples", "empty"])
 def test_bad_samples_csv_names_the_line_and_the_fix(tmp_path, data, pattern):
