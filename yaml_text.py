@@ -82,18 +82,18 @@ def _prefixes(path: str) -> list[str]:
 
 
 def locate(problem: str, lines: dict[str, int]) -> str:
-    """``problem`` (without its file) opened by the line of the most specific key it names
-    (``plan.groups``, ``'plann'``, ``camera 'wrist'``), when that key is in the file and the
-    problem does not give a line already."""
-    if re.match(r"line \d+", problem) or ", line " in problem[:40]:
+    """``problem`` (without its file) opened by the line of the first key it names that is in the
+    file (``plan.groups``, ``'plann'``, ``camera 'wrist'``; a missing key: its section's line),
+    unless the problem gives a line already."""
+    if re.match(r"line \d+", problem):
         return problem
-    named = [m.group(0).strip("'") for m in _PATH.finditer(problem)]
-    named += [f"cameras.{m.group(1)}" for m in _CAMERA.finditer(problem)]
-    found = [prefix for n in named for prefix in _prefixes(n) if prefix in lines]
-    if not found:
-        return problem
-    best = max(found, key=lambda n: n.count(".") + n.count("["))
-    return f"line {lines[best]}: {problem}"
+    named = sorted([(m.start(), m.group(0).strip("'")) for m in _PATH.finditer(problem)]
+                   + [(m.start(), f"cameras.{m.group(1)}") for m in _CAMERA.finditer(problem)])
+    for _, path in named:
+        found = [prefix for prefix in _prefixes(path) if prefix in lines]
+        if found:
+            return f"line {lines[found[0]]}: {problem}"
+    return problem
 
 
 def locate_all(problems: list[str], where: str, text: str | None) -> list[str]:

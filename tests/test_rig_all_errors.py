@@ -177,3 +177,39 @@ def test_sim_robot_names_every_problem_of_the_robot_and_cameras(bad_rig, capsys)
     problems = _problems(capsys.readouterr().err)
     assert len(problems) == len(DRIVERS), problems
     _assert_named(problems, DRIVERS)
+
+
+def test_a_real_cells_rig_names_its_hardware_drivers_problems_in_the_same_run(tmp_path, capsys, monkeypatch):
+    """The shipped two-OAK cell with a UR setting out of range, an OAK camera's fps out of range
+    and a misspelt key, and an OpenCV camera whose resolution is not its intrinsics' size: all
+    named at once, before anything connects."""
+    from pathlib import Path
+
+    import yaml
+    from hybrid_handeye.drivers import factory
+
+    monkeypatch.setattr(factory, "build_rig_drivers", lambda raw: pytest.fail("the drivers were built"))
+    raw = yaml.safe_load((Path(__file__).resolve().parents[1] / "examples" / "ur5_two_oak.yaml").read_text())
+    raw["robot"]["stale_timeout_s"] = 0
+    raw["cameras"]["wrist"].update(fps=-10, exposur_us=100)
+    raw["cameras"]["side"] = {"mount": "fixed", "driver": "opencv", "device": 0, "resolution": [640, 480],
+                              "intrinsics": {"size": [1280, 720], "K": [[900, 0, 640], [0, 900, 360], [0, 0, 1]],
+                                             "dist": [0, 0, 0, 0, 0]}}
+    rig = tmp_path / "cell.yaml"
+    rig.write_text(yaml.safe_dump(raw, sort_keys=False))
+    assert cli.main(["acquire", "--rig", str(rig), "--dry-run"]) == 2
+    problems = _problems(capsys.readouterr().err)
+    text = rig.read_text().splitlines()
+
+    def line(key, after=0):
+        return next(i for i, t in enumerate(text, 1) if i > after and t.strip().startswith(key))
+
+    side = line("side:")
+    assert sorted(problems) == sorted([
+        f"line {line('stale_timeout_s:')}: robot.stale_timeout_s is 0.0; it must be > 0.",
+        f"line {line('fps:')}: cameras.wrist.fps is -10.0; it must be in (0, 120].",
+        next(p for p in problems if p.startswith(f"line {line('exposur_us:')}: unknown key cameras.wrist.exposur_us "
+                                                  "(did you mean exposure_us?)")),
+        next(p for p in problems if p.startswith(f"line {line('resolution:', side)}: cameras.side.resolution "
+                                                  "[640, 480] differs from cameras.side.intrinsics.size")),
+    ]), problems
