@@ -83,9 +83,6 @@ def _section(raw: dict, key: str):
     return {} if value is None else value  # a value that is no mapping: parse_section names it
 
 
-CATCH = (SessionError, SettingsError)  # with DriverError and RigFileError, added where they are imported
-
-
 def acquire_settings(rig: Rig, freedrive: bool | None = None) -> AcquireSettings:
     """The rig's plan, capture, motion and session sections and ``robot.kinematic_accuracy``;
     raises one :class:`SessionError` naming every bad or unknown setting (an unknown section,
@@ -137,7 +134,7 @@ def _catch() -> tuple[type[Exception], ...]:
     from hybrid_handeye.drivers.errors import DriverError
     from hybrid_handeye.recordings.errors import RigFileError
 
-    return (*CATCH, DriverError, RigFileError)
+    return SessionError, SettingsError, DriverError, RigFileError  # every layer's error a rig's check raises
 
 
 def _parsers(raw: dict, where: str, board, freedrive: bool | None) -> dict:
@@ -164,8 +161,10 @@ def _parsers(raw: dict, where: str, board, freedrive: bool | None) -> dict:
         return done[name]
 
     def fits():  # the plan and the motion envelope, when both parsed
-        mode = "freedrive" if freedrive else ("auto" if freedrive is False else getattr(done.get("plan"), "mode", ""))
-        if mode == "auto" and "motion" in done:
+        if "plan" not in done or "motion" not in done:
+            return
+        mode = "freedrive" if freedrive else ("auto" if freedrive is False else done["plan"].mode)
+        if mode == "auto":
             check_plan_fits_motion(done["plan"], done["motion"], where)
 
     return {
