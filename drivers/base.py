@@ -180,6 +180,13 @@ class Camera(Device):
         return {}
 
     @classmethod
+    def check_config(cls, name: str, cfg: dict) -> None:
+        """Raise :class:`DriverError` for a ``cameras.<name>`` section this driver would refuse,
+        without building or opening anything: :func:`drivers.factory.check_rig_drivers` runs it
+        for every camera of a rig so that all of the file's problems are named in one run. A
+        driver whose constructor checks its section does it through this classmethod."""
+
+    @classmethod
     def share_hardware(cls, cameras: list) -> None:
         """Called once with all of a rig's cameras of this class, before any connects: a driver
         whose cameras share a device (sockets of one OAK) groups them here."""

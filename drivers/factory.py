@@ -172,8 +172,8 @@ def check_rig_drivers(raw_rig: dict, where: str = "rig file") -> None:
     """Every problem a driver would find in the rig's ``robot`` and ``cameras`` sections, named
     in one :class:`DriverError` (:func:`settings.gather`) before anything is built: each driver
     name, each camera's unknown keys (:func:`check_camera_keys`), a simulated camera's mount, true
-    pose, intrinsics and ``sim`` settings, a hardware camera's settings (its driver object, which
-    opens nothing before ``connect``), and the robot's settings (``robot.sim`` of a simulated or
+    pose, intrinsics and ``sim`` settings, a hardware camera's settings (its class's
+    ``check_config``), and the robot's settings (``robot.sim`` of a simulated or
     emulated arm, a UR's ``robot`` section). ``where`` opens the messages (the file)."""
     if not isinstance(raw_rig, dict):
         raise DriverError(f"{where}: expected a mapping with 'board', 'robot' and 'cameras' sections.")
@@ -193,9 +193,8 @@ def _check_camera(name: str, cfg, where: str) -> None:
     checks = {"keys": lambda: _check_camera_keys(name, cfg, driver)}
     if driver == "sim":
         checks["settings"] = lambda: camera_class("sim").parse_config(name, cfg)
-    else:  # a hardware driver's object parses its settings and opens nothing until connect()
-        checks["settings"] = lambda: camera_class(driver, name)(name, {k: v for k, v in cfg.items()
-                                                                       if k in camera_class(driver, name).KEYS})
+    else:  # the section's settings only: nothing is built or opened
+        checks["settings"] = lambda: camera_class(driver, name).check_config(name, cfg)
     gather(checks, where, DriverError, (DriverError,))
 
 

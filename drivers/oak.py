@@ -219,21 +219,14 @@ class OakCamera(Camera):
     def __init__(self, name: str, cfg: dict):
         self.name = name
         cfg = dict(cfg or {})
-        where = self.where = f"cameras.{name}"
-        s = self.config = camera_settings(OakSettings, cfg, name)
-        if s.device_id is not None and s.mxid is not None and s.device_id != s.mxid:
-            raise DriverError(f"rig file: {where}.device_id {s.device_id!r} and {where}.mxid {s.mxid!r} name two "
-                              "devices; keep device_id only.")
+        self.where = f"cameras.{name}"
+        s, self.override = self._parse(name, cfg)
+        self.config = s
         self.requested_id = s.device_id if s.device_id is not None else s.mxid
         self.socket_name, self.resolution = s.socket, s.resolution
         self.fps, self.lens_position_cfg, self.exposure_us, self.iso = s.fps, s.lens_position, s.exposure_us, s.iso
         self.auto_exposure_lock, self.white_balance_k = s.auto_exposure_lock, s.white_balance_k
         self.timeout_s, self.queue_size = s.timeout_s, s.queue_size
-        self.override = intrinsics_from_config(cfg["intrinsics"], f"rig file: {where}") if cfg.get("intrinsics") \
-            else None
-        if self.override is not None and (self.override.width, self.override.height) != self.resolution:
-            raise DriverError(f"{where}.intrinsics.size {[self.override.width, self.override.height]} "
-                              f"differs from {where}.resolution {list(self.resolution)}.")
         self.device = OakDevice(self.requested_id)  # its own, unless the factory groups it with others
         self.device.add(self)
         self._queue = None
@@ -242,6 +235,25 @@ class OakCamera(Camera):
         self.intrinsics_source = ""  # where the reported intrinsics come from (set on connect)
         self.lens_position: int | None = None
         self.has_autofocus = False
+
+    @classmethod
+    def check_config(cls, name: str, cfg: dict) -> None:
+        cls._parse(name, dict(cfg or {}))
+
+    @staticmethod
+    def _parse(name: str, cfg: dict) -> tuple[OakSettings, Intrinsics | None]:
+        """The section's settings and its intrinsics override (None: the device's own)."""
+        where = f"cameras.{name}"
+        s = camera_settings(OakSettings, cfg, name)
+        if s.device_id is not None and s.mxid is not None and s.device_id != s.mxid:
+            raise DriverError(f"rig file: {where}.device_id {s.device_id!r} and {where}.mxid {s.mxid!r} name two "
+                              "devices; keep device_id only.")
+        override = intrinsics_from_config(cfg["intrinsics"], f"rig file: {where}") if cfg.get("intrinsics") \
+            else None
+        if override is not None and (override.width, override.height) != s.resolution:
+            raise DriverError(f"{where}.intrinsics.size {[override.width, override.height]} "
+                              f"differs from {where}.resolution {list(s.resolution)}.")
+        return s, override
 
     @classmethod
     def share_hardware(cls, cameras) -> None:

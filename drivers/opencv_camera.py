@@ -120,15 +120,10 @@ class OpenCVCamera(Camera):
         self.name = name
         cfg = dict(cfg or {})
         self.where = f"cameras.{name}"
-        self._intr = _intrinsics(cfg, self.where)
-        st = self.config = camera_settings(OpenCVSettings, cfg, name)
+        self._intr, st, self.resolution = self._parse(name, cfg)
+        self.config = st
         self.device = device = st.device
         self.backend, self.fourcc = st.backend, st.fourcc
-        self.resolution = st.resolution or (self._intr.width, self._intr.height)
-        if self.resolution != (self._intr.width, self._intr.height):
-            raise DriverError(f"{self.where}.resolution {list(self.resolution)} differs from "
-                              f"{self.where}.intrinsics.size {[self._intr.width, self._intr.height]}; "
-                              "intrinsics hold only at the resolution they were calibrated at.")
         self.fps, self.autofocus, self.focus = st.fps, st.autofocus, st.focus
         self.auto_exposure, self.exposure, self.timeout_s = st.auto_exposure, st.exposure, st.timeout_s
         self.is_file = isinstance(device, str) and os.path.isfile(device)
@@ -141,6 +136,23 @@ class OpenCVCamera(Camera):
         self._stop = threading.Event()
         self._reader: threading.Thread | None = None
         self._settings: dict = {}
+
+    @classmethod
+    def check_config(cls, name: str, cfg: dict) -> None:
+        cls._parse(name, dict(cfg or {}))
+
+    @staticmethod
+    def _parse(name: str, cfg: dict) -> tuple[Intrinsics, OpenCVSettings, tuple[int, int]]:
+        """The section's intrinsics, settings and resolution (the intrinsics' size unless given)."""
+        where = f"cameras.{name}"
+        intr = _intrinsics(cfg, where)
+        st = camera_settings(OpenCVSettings, cfg, name)
+        resolution = st.resolution or (intr.width, intr.height)
+        if resolution != (intr.width, intr.height):
+            raise DriverError(f"{where}.resolution {list(resolution)} differs from "
+                              f"{where}.intrinsics.size {[intr.width, intr.height]}; "
+                              "intrinsics hold only at the resolution they were calibrated at.")
+        return intr, st, resolution
 
     # -- lifecycle ---------------------------------------------------------------------------
     def connect(self) -> None:

@@ -35,6 +35,7 @@ def _real_raw() -> dict:
     raw["robot"] = {"driver": "ur", "host": "192.168.1.10"}
     for cam in raw["cameras"].values():
         cam["driver"] = "oak"
+        cam["resolution"] = cam["intrinsics"]["size"]  # an OAK delivers the intrinsics' size only when asked for it
         del cam["true_pose"]
     return raw
 

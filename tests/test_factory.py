@@ -123,6 +123,10 @@ def test_hardware_drivers_are_loaded_lazily_with_name_and_config(monkeypatch):
             made.append((name, cfg))
 
         @classmethod
+        def check_config(cls, name, cfg):  # drivers.base.Camera's hook: the section checked, nothing built
+            made.append(("check", name))
+
+        @classmethod
         def share_hardware(cls, cameras):  # drivers.base.Camera's hook: a rig's cameras of one class
             made.append(("share", len(cameras)))
 
@@ -135,7 +139,7 @@ def test_hardware_drivers_are_loaded_lazily_with_name_and_config(monkeypatch):
     rig = {"board": {"type": "charuco"}, "robot": {"driver": "ur", "host": "10.0.0.2"},
            "cameras": {"cam1": {"mount": "fixed", "driver": "oak", "device_id": "1844"}}}
     d = build_rig_drivers(rig)
-    assert made == [("robot", rig["robot"]), ("cam1", rig["cameras"]["cam1"]), ("share", 1)]
+    assert made == [("check", "cam1"), ("robot", rig["robot"]), ("cam1", rig["cameras"]["cam1"]), ("share", 1)]
     assert d.world is None and d.operator is None and not d.simulated
 
 
