@@ -22,7 +22,7 @@ import yaml
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.input_file import read_text
 from hybrid_handeye.recordings.errors import RecordingError
-from hybrid_handeye.recordings.rig import yaml_problem
+from hybrid_handeye.yaml_text import yaml_problem
 
 CALIBRATION_FILE = "calibration.yaml"
 FIX = "give the calibration.yaml that `handeye calibrate` wrote"
