@@ -239,25 +239,32 @@ def jacobian(q, params: DHParameters = UR5, tcp_in_flange=None, frames=None) -> 
     return np.swapaxes(np.concatenate([Jv, z], axis=-1), -1, -2), T
 
 
-def ik_numeric(T_target, q_seed, params: DHParameters = UR5, iterations: int = 100, damping: float = 1e-3):
+def ik_numeric(T_target, q_seed, params: DHParameters = UR5, iterations: int = 100, damping: float = 1e-3,
+               groups=None):
     """Damped least-squares inverse of :func:`fk` (the flange), batched, Newton steps through the
     closed-form :func:`jacobian`: ``(q (N, 6), pose error (N,))``, the error being |dp| (m) +
-    |dphi| (rad) of the last iterate; ``q`` wrapped to [-pi, pi)."""
+    |dphi| (rad) of the last iterate; ``q`` wrapped to [-pi, pi). ``groups`` (N,) ints: the rows
+    of a group stop together once all of them have converged, as each group would in a call of
+    its own (default: all rows one group)."""
     T_target = np.asarray(T_target, dtype=float).reshape(-1, 4, 4)
     q = np.broadcast_to(np.asarray(q_seed, dtype=float), (T_target.shape[0], 6)).copy()
     err = np.full(T_target.shape[0], np.inf)
+    groups = np.zeros(len(q), int) if groups is None else np.asarray(groups)
+    rows = np.arange(len(q))
     for _ in range(iterations):
-        J, T = jacobian(q, params)
-        dp = T_target[:, :3, 3] - T[:, :3, 3]
-        dphi = tf.log_so3(T_target[:, :3, :3] @ np.swapaxes(T[:, :3, :3], 1, 2))
+        J, T = jacobian(q[rows], params)
+        dp = T_target[rows, :3, 3] - T[:, :3, 3]
+        dphi = tf.log_so3(T_target[rows, :3, :3] @ np.swapaxes(T[:, :3, :3], 1, 2))
         e = np.concatenate([dp, dphi], axis=1)
-        err = np.linalg.norm(dp, axis=1) + np.linalg.norm(dphi, axis=1)
-        if np.all(err < 1e-10):
+        err[rows] = np.linalg.norm(dp, axis=1) + np.linalg.norm(dphi, axis=1)
+        going = np.isin(groups[rows], groups[rows][~(err[rows] < 1e-10)])
+        if not going.any():
             break
+        rows, J, e = rows[going], J[going], e[going]
         JJt = J @ J.transpose(0, 2, 1) + damping**2 * np.eye(6)
         dq = np.einsum("nji,nj->ni", J, np.linalg.solve(JJt, e[..., None])[..., 0])
         step = np.linalg.norm(dq, axis=1, keepdims=True)
-        q = q + dq * np.minimum(1.0, 0.5 / np.maximum(step, 1e-12))
+        q[rows] = q[rows] + dq * np.minimum(1.0, 0.5 / np.maximum(step, 1e-12))
     return _wrap(q), err
 
 
@@ -335,10 +342,20 @@ def _solutions_reaching(q: np.ndarray, T06: np.ndarray, params: DHParameters) ->
     ``_IK_CHECK_TOL``, each once (equal modulo 2 pi: the first kept), in their order."""
     if not len(q):
         return q
+    return _distinct(q[_reaching(q, T06, params)])
+
+
+def _reaching(q: np.ndarray, T06: np.ndarray, params: DHParameters) -> np.ndarray:
+    """Whether each of ``q`` (..., 6) reaches its ``T06`` (broadcast to (..., 4, 4)) within ``_IK_CHECK_TOL``."""
     Tc = fk(q, params)
-    ok = ((np.max(np.abs(Tc[:, :3, 3] - T06[:3, 3]), axis=1) < _IK_CHECK_TOL)
-          & (np.max(np.abs(Tc[:, :3, :3] - T06[:3, :3]), axis=(1, 2)) < _IK_CHECK_TOL))
-    q = q[ok]
+    return ((np.max(np.abs(Tc[..., :3, 3] - T06[..., :3, 3]), axis=-1) < _IK_CHECK_TOL)
+            & (np.max(np.abs(Tc[..., :3, :3] - T06[..., :3, :3]), axis=(-2, -1)) < _IK_CHECK_TOL))
+
+
+def _distinct(q: np.ndarray) -> np.ndarray:
+    """The joint vectors of ``q`` (n, 6) each once (equal modulo 2 pi: the first kept), in their order."""
+    if not len(q):
+        return q.reshape(0, 6)
     same = np.max(np.abs(_wrap(q[:, None] - q[None])), axis=2) < 1e-9  # (n, n)
     first = ~np.any(np.tril(same, k=-1), axis=1)  # not equal to an earlier one
     return q[first].reshape(-1, 6)
@@ -399,7 +416,40 @@ class ArmKinematics:
         """The solution inside the joint limits nearest (max-norm) to ``near`` (default: zeros),
         considering every +-2 pi equivalent of each joint; ``None`` when unreachable."""
         near = np.zeros(6) if near is None else np.asarray(near, dtype=float).ravel()
-        q = self._nearest_equivalents(self.ik_all(T_base_tcp, q6_hint=float(near[5])), near)
+        return self._nearest(self.ik_all(T_base_tcp, q6_hint=float(near[5])), near)
+
+    def ik_path(self, T_base_tcp, near) -> np.ndarray:
+        """:meth:`ik` along a path of poses ``T_base_tcp`` (N, 4, 4), each sample's solution the
+        one nearest the previous sample's (the first's nearest ``near``), the same joints as N
+        calls of :meth:`ik` give, with the inverses of all samples computed in one batch: (k, 6),
+        the samples before the first unreachable one (k = N when every sample is reachable)."""
+        T = np.asarray(T_base_tcp, dtype=float) @ self.T_tcp_flange
+        q = np.asarray(near, dtype=float).ravel()
+        part = self._ur_part
+        branches, ok = ik_branches(T, part, float(q[5]))
+        seeds = [_distinct(b[k]) for b, k in zip(branches, ok & _reaching(branches, T[:, None], part))]
+        # a wrist singularity frees q6: there the solution takes the previous sample's q6 (below)
+        s5 = np.abs(np.sin(branches[..., 4] + part.theta0[4]))
+        singular = np.any(ok & (s5 < 1e-8), axis=1)
+        sols = seeds
+        if not self.params.ur_structure and sum(map(len, seeds)):
+            group = np.concatenate([np.full(len(x), i) for i, x in enumerate(seeds)])
+            refined, _ = ik_numeric(T[group], np.concatenate(seeds), self.params,
+                                    iterations=_REFINE_ITERATIONS, groups=group)
+            good = _reaching(refined, T[group], self.params)
+            sols = [_distinct(refined[(group == i) & good]) for i in range(len(T))]
+        out = []
+        for i, Ti in enumerate(T_base_tcp):
+            q = self._nearest(self.ik_all(Ti, q6_hint=float(q[5])) if singular[i] else sols[i], q)
+            if q is None:
+                break
+            out.append(q)
+        return np.array(out).reshape(-1, 6)
+
+    def _nearest(self, sols: np.ndarray, near: np.ndarray) -> np.ndarray | None:
+        """The solution of ``sols`` (n, 6), at its +-2 pi equivalents inside the limits, nearest
+        (max-norm) to ``near``; ``None`` when there is none."""
+        q = self._nearest_equivalents(sols, near)
         if not len(q):
             return None
         d = np.abs(q - near)

@@ -207,3 +207,39 @@ def test_a_table_near_the_ur_structure_gets_every_solution_refined_through_itsel
         counted += len(sols) == len(nominal.ik_all(nominal.fk(q)))
         np.testing.assert_allclose(k.ik(T, near=q + 0.01), q, atol=1e-6)
     assert found == 40 and counted >= 36  # the same branches as the nominal table's, but near a limit
+
+
+def _straight_path(k: ArmKinematics, q0, dpose, n: int) -> np.ndarray:
+    """``n`` TCP poses from ``fk(q0)`` to ``fk(q0) @ T_from_pose6(dpose)``, the rotation vector scaled linearly."""
+    T0 = k.fk(q0)
+    return np.stack([T0 @ T_from_pose6(s * np.asarray(dpose, float)) for s in np.linspace(0.0, 1.0, n)])
+
+
+@pytest.mark.parametrize("table", ["nominal", "perturbed"])
+def test_path_inverse_in_one_batch_equals_the_inverse_sample_by_sample(table):
+    # ik_path is what the simulated controller plans a straight move with: it must give exactly
+    # the joints of ik() called per sample, each near the one before (reach, branch, 2 pi choice)
+    rng = np.random.default_rng(21)
+    params = UR5 if table == "nominal" else _perturbed(rng)
+    k = ArmKinematics(tcp_offset=[0, 0, 0.1, 0, 0, 0], joint_limits=[[-np.pi, np.pi]] + [[-2 * np.pi, 2 * np.pi]] * 5,
+                      params=params)
+    lengths = []
+    for trial in range(30):
+        q0 = np.array([0.4, -1.3, 1.4, -1.6, 1.2, 0.3]) + rng.normal(0.0, 0.5, 6)
+        # some moves run out of reach or through the base joint's +-pi limit: the prefix before it
+        path = _straight_path(k, q0, np.r_[rng.normal(0.0, 0.4, 3), rng.normal(0.0, 1.0, 3)], 15)
+        if trial < 2:  # along the wrist singularity (of the closed form's table): each sample
+            q0[4] = -k._ur_part.theta0[4]  # takes the previous one's (refined) q6
+            qs = q0 + np.linspace(0.0, 0.3, 15)[:, None] * np.array([1.0, 0.5, -0.5, 1.0, 0.0, 1.0])
+            path = fk(qs, k._ur_part) @ k.T_flange_tcp
+        one_by_one, q = [], q0
+        for T in path:
+            q = k.ik(T, near=q)
+            if q is None:
+                break
+            one_by_one.append(q)
+        got = k.ik_path(path, near=q0)
+        assert got.shape == (len(one_by_one), 6)
+        np.testing.assert_array_equal(got, np.array(one_by_one).reshape(-1, 6))
+        lengths.append(len(got))
+    assert min(lengths) < 15 and lengths.count(15) >= 10  # both cases were exercised

@@ -340,21 +340,19 @@ class SimRobot(Robot):
         s = np.linspace(0.0, 1.0, n)
         slerp = Slerp([0.0, 1.0], rots)
         Rs = slerp(s).as_matrix()
-        qs = np.empty((n, 6))
-        qs[0] = q_start
-        Ti = np.eye(4)
+        path = np.tile(np.eye(4), (n, 1, 1))
+        path[:, :3, :3] = Rs
+        path[:, :3, 3] = T0[:3, 3] + s[:, None] * (T[:3, 3] - T0[:3, 3])
+        # every sample after the start, each nearest the one before (the whole path's inverse at once)
+        qs = np.vstack([q_start, self.kin.ik_path(path[1:], near=q_start)])
         for i in range(1, n):
-            Ti[:3, :3] = Rs[i]
-            Ti[:3, 3] = T0[:3, 3] + s[i] * (T[:3, 3] - T0[:3, 3])
-            qi = self.kin.ik(Ti, near=qs[i - 1])
-            if qi is None:
+            if i == len(qs):
                 raise DriverError(f"the straight path to the target leaves the simulated UR5's workspace at "
-                                  f"{np.round(Ti[:3, 3], 3).tolist()} m; choose a nearer target.")
-            if np.max(np.abs(qi - qs[i - 1])) > _MAX_JOINT_STEP:
+                                  f"{np.round(path[i, :3, 3], 3).tolist()} m; choose a nearer target.")
+            if np.max(np.abs(qs[i] - qs[i - 1])) > _MAX_JOINT_STEP:
                 raise DriverError(f"the straight path to the target passes near a singularity at "
-                                  f"{np.round(Ti[:3, 3], 3).tolist()} m (a joint would flip); "
+                                  f"{np.round(path[i, :3, 3], 3).tolist()} m (a joint would flip); "
                                   "choose another target.")
-            qs[i] = qi
         rot_speed, rot_acc = (float(v) for v in rotation)
         dur_t, prof_t = trapezoid(L, float(speed), float(acceleration))
         dur_r, prof_r = trapezoid(theta, rot_speed, rot_acc)
