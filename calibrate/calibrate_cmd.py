@@ -78,6 +78,10 @@ def add_arguments(parser) -> None:
                           "(default: estimate where the data support it, else consider)")
     img.add_argument("--no-empirical-sigma", action="store_true",
                      help="skip the empirical 1-sigma (a jackknife of the solve) reported beside the model's")
+    img.add_argument("--no-cache", action="store_true",
+                     help="detect and solve from scratch: read and write neither the detection cache beside the "
+                          "input nor the solve cache (a second run of the same input, options and software reuses "
+                          "both; docs/CALIBRATE.md)")
     img.add_argument("--validate", type=int, default=None, metavar="K",
                      help="hold K samples out of the solve (spread over the groups) and report how well the result "
                           "predicts their board corners from their arm poses (px, mm at the board) beside what its "
@@ -160,7 +164,7 @@ def _solve_into(path: Path, suffix: str, out_dir: Path, args, options, guess):
 IMAGE_OPTIONS = ("refine_intrinsics", "board_mount", "workers", "detector_param", "use_recorded_detections",
                  "use_rejected_views", "min_corners", "loss", "loss_scale_px", "no_board_scale_check",
                  "outlier_factor", "estimate_board_scale", "no_robot_error", "no_empirical_sigma", "kinematics",
-                 "validate", "validate_seed", "arm_model")
+                 "validate", "validate_seed", "arm_model", "no_cache")
 
 
 def refuse_image_options(args, path: Path) -> None:

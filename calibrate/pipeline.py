@@ -44,17 +44,23 @@ def calibrate_path(input_path, out_dir, method: str = "auto", initial_guess=None
     full, split = dataset, None
     if opts.validate:
         dataset, split = _hold_out(dataset, opts, progress)
-    if method == "auto":
-        result = solve_image_level(dataset, initial_guess, replace(opts.bundle, min_corners=opts.load.min_corners),
-                                   progress, choose_arm_model=opts.arm_model == "choose")
-    else:
-        result = solve_pose_level(dataset, method, initial_guess, opts.handeye_method)
-    result.extra = {"input": str(input_path), **result.extra}
-    if split is not None:
-        from hybrid_handeye.calibrate.validation import predict_held_out
+    cache = None
+    if opts.solve_cache:
+        from hybrid_handeye.calibrate.solve_cache import SolveCache
 
-        mount = opts.bundle.board_mount if method == "auto" else "static"
-        result.extra["validation"] = predict_held_out(full, split, result, mount).to_dict()
+        cache = SolveCache(input_path, method, initial_guess, opts)
+    result = None if cache is None else cache.load()
+    if result is not None and progress is not None:
+        progress.line("the same input, options and software as an earlier solve: its result is reused "
+                      "(--no-cache solves again)")
+    if result is None:
+        result = _solve(dataset, full, split, method, initial_guess, opts, progress)
+        if cache is not None:
+            cache.store(result)
+    result.extra = {"input": str(input_path), **result.extra}
+    if cache is not None and progress is not None:
+        for note in cache.notes:
+            progress.line(note)
     result.warnings = list(dataset.warnings) + list(result.warnings)
     data = prepare(result, dataset)  # the derived warnings and the verdict, before anything is written
     with staged_output(out_dir) as stage:  # swapped in whole: never mixed with an older result
@@ -65,6 +71,21 @@ def calibrate_path(input_path, out_dir, method: str = "auto", initial_guess=None
             if progress is not None:
                 progress.line("writing the report")
             write_report(result, dataset, stage, frames=opts.frames, data=data)
+    return result
+
+
+def _solve(dataset, full, split, method, initial_guess, opts, progress):
+    """The result of ``method`` on ``dataset``, with the held-out prediction of ``split`` (of ``full``)."""
+    if method == "auto":
+        result = solve_image_level(dataset, initial_guess, replace(opts.bundle, min_corners=opts.load.min_corners),
+                                   progress, choose_arm_model=opts.arm_model == "choose")
+    else:
+        result = solve_pose_level(dataset, method, initial_guess, opts.handeye_method)
+    if split is not None:
+        from hybrid_handeye.calibrate.validation import predict_held_out
+
+        mount = opts.bundle.board_mount if method == "auto" else "static"
+        result.extra["validation"] = predict_held_out(full, split, result, mount).to_dict()
     return result
 
 

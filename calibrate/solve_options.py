@@ -35,6 +35,7 @@ class SolveOptions:
     report: bool = True  # also report.html, the figures and the exports
     validate: int = 0  # samples held out of the solve and predicted from the result (calibrate.validation)
     validate_seed: int = 0  # which ones: deterministic for a seed
+    solve_cache: bool = True  # reuse the result of an identical earlier solve (calibrate.solve_cache)
 
     @classmethod
     def from_args(cls, args) -> SolveOptions:
@@ -45,8 +46,9 @@ class SolveOptions:
         def given(*names) -> dict:
             return {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
 
+        cache = not getattr(args, "no_cache", False)
         load = LoadOptions(detector_params=parse_detector_params(getattr(args, "detector_param", None)),
-                           bag=BagOptions.from_args(args),
+                           bag=BagOptions.from_args(args), detection_cache=cache,
                            **given("workers", "use_recorded_detections", "use_rejected_views", "min_corners"))
         arm_model = "exact" if getattr(args, "no_robot_error", False) else getattr(args, "arm_model", None)
         arm_model = arm_model or cls.arm_model
@@ -57,7 +59,7 @@ class SolveOptions:
                                robot_error=arm_model != "exact", pose_field=arm_model == "smooth",
                                empirical_sigma=not getattr(args, "no_empirical_sigma", False))
         return cls(load=load, bundle=bundle, frames=FrameNames.parse(getattr(args, "frame_name", None)),
-                   report=not getattr(args, "no_report", False), arm_model=arm_model,
+                   report=not getattr(args, "no_report", False), arm_model=arm_model, solve_cache=cache,
                    **given("handeye_method", "validate", "validate_seed"))
 
 
