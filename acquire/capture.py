@@ -112,6 +112,7 @@ class ViewJudge:
         self.spec = board_spec
         self.settings = settings
         self.detector = BoardDetector(board_spec, settings.detector)
+        self.on_detected = None  # called (camera, host_time_ns, image, ViewResult) after each detection
 
     def __call__(self, cam: CameraModel, frame, reference: float | None = None) -> tuple[CameraView, float]:
         """``(view, sharpness)`` for one frame; the view keeps the image array (the recording
@@ -126,8 +127,10 @@ class ViewJudge:
                                f"{image.dtype}; expected an 8-bit grey or BGR image.")
         view = CameraView(camera=cam.name, host_time_ns=int(frame.host_time_ns), image=image,
                           image_format=s.image_format)
-        det = self.detector(image)
-        view.detection = det
+        found = self.detector.detect(image)
+        if self.on_detected is not None:
+            self.on_detected(cam.name, view.host_time_ns, image, found)
+        det = view.detection = found.detection
         sharp = sharpness(image)
         if det is None or det.count == 0:
             view.accepted, view.reject_reason = False, "not_seen"

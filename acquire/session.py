@@ -118,6 +118,7 @@ class Session(GroupMoves):
             if cam.true_pose is not None and cam.driver == "sim":  # also on an emulated UR
                 self.summary.truth[name] = np.asarray(cam.true_pose, dtype=float).copy()
         self.writer = None
+        self.prefill = None  # acquire.detection_prefill.DetectionPrefill while recording
         self.limiter: MotionLimiter | None = None
         self.paths: PathChecker | None = None  # every move's whole path (None: the arm has no model here)
         self.reachable: Callable[[np.ndarray], bool | None] | None = None
@@ -259,7 +260,7 @@ class Session(GroupMoves):
         else:
             meta = self._meta(self.robot, self.cameras, locked, intrinsics, T_start)
             self.writer = RecordingWriter(self.out_path, meta, cs.image_format, cs.jpeg_quality)
-        with self.writer:
+        with self.writer, self._prefilled():
             self.summary.groups_completed = len(done_groups)
             if done_groups:
                 partial = len(self.summary.groups_in_file - done_groups)
@@ -396,8 +397,24 @@ class Session(GroupMoves):
         return complete
 
     def write(self, cap: Capture) -> None:
-        self.writer.write_sample(cap.sample)
+        stored = self.writer.write_sample(cap.sample)
+        if self.prefill is not None:
+            self.prefill.written(cap.sample, stored)
         self._keep(cap.sample)
+
+    @contextlib.contextmanager
+    def _prefilled(self):
+        """The capture's detections into the recording's detection cache (acquire.detection_prefill),
+        saved when the recording ends, however it ends."""
+        from hybrid_handeye.acquire.detection_prefill import DetectionPrefill
+
+        self.prefill = DetectionPrefill(self.writer.path, self.rig.board, self.capture_settings.detector)
+        self.judge.on_detected = self.prefill.seen
+        try:
+            yield
+        finally:
+            self.judge.on_detected = None
+            self.prefill.save()
 
     def _report_estimate(self) -> bool:
         """Shows the live calibration; True when the target uncertainty is reached."""

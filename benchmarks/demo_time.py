@@ -1,38 +1,155 @@
-"""Wall time of ``handeye demo`` per stage (issue 6's target: the whole demo under 60 s on two cores).
+"""Wall time of what people wait for: ``handeye demo`` end to end, and a second ``handeye
+calibrate`` of the same input against the first (issue 22's targets: the demo <= 15 s idle and
+<= 30 s with one other CPU-bound process per core; the second calibrate <= 10 % of the first).
 
-    .venv/bin/python benchmarks/demo_time.py [--groups N] [--moves-per-group M] [--seed S]
+    .venv/bin/python benchmarks/demo_time.py                       # both, idle and loaded, 3 runs each
+    .venv/bin/python benchmarks/demo_time.py --only demo --runs 5 --conditions idle
+    .venv/bin/python benchmarks/demo_time.py --only resolve --input DIR_OR_MCAP
 
-Prints the stage times, their ratio to the 60 s budget, PASS / FAIL, and the demo's errors
-against the simulated truth. Always exits 0 (a report, not a test).
+Each run is the command line itself in a fresh process (``python -m hybrid_handeye.acquire.cli``:
+start-up and imports included, what a user waits for), in a new temporary folder. The demo runs
+at its defaults (5 board poses x 10 moves, seed 0); its stage times are the demo's own ``time:``
+line, and the calibration it writes is checked to be the same in every run. The re-solve takes
+a fresh copy of the input (default: the shipped real UR5 set) and a fresh user cache directory
+per run, calibrates it once (detection and solve from scratch) and again (both caches warm), and
+checks that both write the same calibration. Conditions: ``idle`` (nothing added; the machine's
+load average is printed, as it may be shared) and ``loaded`` (one ``while True: pass`` process
+per core beside it, ended after the condition). Medians over the runs. Always exits 0 (a
+report, not a test).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import os
+import re
+import shutil
+import statistics
+import subprocess
 import sys
 import tempfile
+import time
+from pathlib import Path
 
-from hybrid_handeye.acquire import demo
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_INPUT = ROOT / "recordings" / "samples" / "ur5_wrist_chessboard"
+DEMO_BUDGET_S = {"idle": 15.0, "loaded": 30.0}
+RESOLVE_TARGET = 0.10
+CLI = [sys.executable, "-m", "hybrid_handeye.acquire.cli"]
 
-BUDGET_S = 60.0
+
+def _run(args: list[str], env: dict) -> tuple[float, str]:
+    t0 = time.perf_counter()
+    p = subprocess.run(CLI + args, env=env, capture_output=True, text=True)
+    dt = time.perf_counter() - t0
+    if p.returncode != 0:
+        raise RuntimeError(f"{' '.join(args)} exited {p.returncode}:\n{p.stderr[-2000:]}")
+    return dt, p.stdout
+
+
+def _calibration_digest(out: Path) -> str:
+    """The calibration's numbers: calibration.yaml without the lines that name the run (input path, seconds)."""
+    lines = [ln for ln in (out / "calibration.yaml").read_text().splitlines()
+             if not re.match(r"\s*(input|seconds):", ln)]
+    return hashlib.sha256("\n".join(lines).encode()).hexdigest()[:16]
+
+
+def demo_runs(runs: int, env: dict) -> dict:
+    walls, stages, digests, table = [], [], set(), []
+    for _ in range(runs):
+        with tempfile.TemporaryDirectory() as d:
+            out = Path(d) / "demo"
+            wall, text = _run(["demo", "--out", str(out)], env)
+            digests.add(_calibration_digest(out))
+        walls.append(wall)
+        m = re.search(r"time: ([\d.]+) s \(acquisition ([\d.]+) s, solve and report ([\d.]+) s\)", text)
+        stages.append(tuple(float(v) for v in m.groups()) if m else (float("nan"),) * 3)
+        table = [ln for ln in text.splitlines() if re.match(r"\s+(wrist|fixed)\s+(wrist|fixed)\s", ln)]
+    return {"wall": walls, "stages": stages, "digests": digests, "errors": table}
+
+
+def resolve_runs(runs: int, env: dict, source: Path) -> dict:
+    first, second, same = [], [], []
+    for _ in range(runs):
+        with tempfile.TemporaryDirectory() as d:
+            d = Path(d)
+            data = d / source.name
+            if source.is_dir():
+                shutil.copytree(source, data, ignore=shutil.ignore_patterns(".handeye-cache"))
+            else:
+                shutil.copy2(source, data)
+            run_env = {**env, "XDG_CACHE_HOME": str(d / "user-cache")}
+            t1, _ = _run(["calibrate", str(data), "--out", str(d / "first")], run_env)
+            t2, _ = _run(["calibrate", str(data), "--out", str(d / "second")], run_env)
+            first.append(t1)
+            second.append(t2)
+            same.append(_calibration_digest(d / "first") == _calibration_digest(d / "second"))
+    return {"first": first, "second": second, "same": same}
+
+
+def _busy(n: int) -> list[subprocess.Popen]:
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+
+
+def _stop(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        p.kill()
+    for p in procs:
+        p.wait()
+
+
+def _med(xs) -> float:
+    return statistics.median(xs)
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--groups", type=int, default=demo.DEFAULT_GROUPS)
-    p.add_argument("--moves-per-group", type=int, default=demo.MOVES_PER_GROUP)
-    p.add_argument("--seed", type=int, default=0)
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--runs", type=int, default=3, help="runs per measurement (default 3; medians)")
+    p.add_argument("--only", choices=("demo", "resolve"), default=None, help="one of the two measurements")
+    p.add_argument("--conditions", nargs="+", choices=("idle", "loaded"), default=["idle", "loaded"])
+    p.add_argument("--input", type=Path, default=DEFAULT_INPUT,
+                   help="the re-solve's input: a capture folder or .mcap (default: the shipped UR5 set)")
     a = p.parse_args()
-    with tempfile.TemporaryDirectory() as d:
-        out = demo.run_demo(d, a.groups, a.seed, moves_per_group=a.moves_per_group, progress=lambda m: None)
-    print(f"handeye demo, {a.groups} groups x {a.moves_per_group} moves")
-    print(f"{'stage':<14} {'seconds':>8} {'/ budget':>9}")
-    for k in ("acquisition", "solve", "total"):
-        print(f"{k:<14} {out.seconds[k]:>8.1f} {out.seconds[k] / BUDGET_S:>9.2f}")
-    verdict = "PASS" if out.seconds["total"] < BUDGET_S else "FAIL"
-    print(f"{verdict}: total {out.seconds['total']:.1f} s against the {BUDGET_S:.0f} s budget")
-    for line in demo.error_table(out.errors):
-        print(line)
+    env = {k: v for k, v in os.environ.items() if k != "XDG_CACHE_HOME"}
+    cores = os.cpu_count() or 1
+    rows = []
+    for cond in a.conditions:
+        procs = _busy(cores) if cond == "loaded" else []
+        try:
+            time.sleep(1.0 if procs else 0.0)
+            load0 = os.getloadavg()[0]
+            demo = demo_runs(a.runs, env) if a.only in (None, "demo") else None
+            resolve = resolve_runs(a.runs, env, a.input) if a.only in (None, "resolve") else None
+            load1 = os.getloadavg()[0]
+        finally:
+            _stop(procs)
+        rows.append((cond, load0, load1, demo, resolve))
+    print(f"{cores} cores; loaded = one 'while True: pass' process per core beside each run; "
+          f"medians of {a.runs} runs; load average (1 min) at the start and the end of each condition")
+    if a.only in (None, "demo"):
+        print("\nhandeye demo (5 x 10, seed 0), wall seconds of the command")
+        print(f"{'condition':<10} {'load':>11} {'median s':>9} {'runs s':>22} {'acq s':>6} {'solve s':>8} "
+              f"{'budget s':>9} {'/ budget':>9} verdict  same numbers")
+        for cond, l0, l1, demo, _ in rows:
+            w, st, budget = demo["wall"], demo["stages"], DEMO_BUDGET_S[cond]
+            verdict = "PASS" if _med(w) <= budget else "FAIL"
+            print(f"{cond:<10} {l0:>5.1f}-{l1:<5.1f} {_med(w):>9.1f} {' '.join(f'{x:.1f}' for x in w):>22} "
+                  f"{_med([s[1] for s in st]):>6.1f} {_med([s[2] for s in st]):>8.1f} {budget:>9.0f} "
+                  f"{_med(w) / budget:>9.2f} {verdict:<8} {'yes' if len(demo['digests']) == 1 else 'NO'}")
+        print("calibration digest(s):", ", ".join(sorted(set().union(*(r[3]["digests"] for r in rows)))))
+        for line in rows[-1][3]["errors"]:
+            print(line)
+    if a.only in (None, "resolve"):
+        print(f"\nhandeye calibrate {a.input.name}: first (no caches) and second run, wall seconds")
+        print(f"{'condition':<10} {'load':>11} {'first s':>8} {'second s':>9} {'runs first / second s':>36} "
+              f"{'second / first':>15} verdict  same result")
+        for cond, l0, l1, _, res in rows:
+            f, s = res["first"], res["second"]
+            ratio = _med(s) / _med(f)
+            runs = " ".join(f"{x:.1f}/{y:.1f}" for x, y in zip(f, s))
+            print(f"{cond:<10} {l0:>5.1f}-{l1:<5.1f} {_med(f):>8.1f} {_med(s):>9.2f} {runs:>36} {ratio:>14.1%} "
+                  f"{'PASS' if ratio <= RESOLVE_TARGET else 'FAIL':<8} {'yes' if all(res['same']) else 'NO'}")
     return 0
 
 

@@ -243,9 +243,10 @@ class RecordingWriter:
                 self.current_group = None
             self._fsync()
 
-    def write_sample(self, sample: Sample) -> None:
+    def write_sample(self, sample: Sample) -> dict[str, tuple[bytes, str]]:
         """Writes the sample's views (image, detection, board pose), its T_base_tcp on /tf and the
-        sample record, then flushes: once this returns, the sample survives a kill of the process."""
+        sample record, then flushes: once this returns, the sample survives a kill of the process.
+        Returns the image bytes written, ``{camera: (bytes, "png" | "jpeg")}``."""
         self._check_open()
         index, group = int(sample.index), int(sample.group)
         if index < 0 or group < 0:
@@ -273,6 +274,7 @@ class RecordingWriter:
         self._mcap.flush()
         self.samples_written += 1
         self.last_sample_index = index
+        return {v.camera: (v.image, v.image_format) for v in prepared if v.image is not None}
 
     def write_static_transforms(self, transforms, host_time_ns: int | None = None) -> None:
         """Adds transforms on /tf_static: ``{child: (parent, T_parent_child)}``, e.g.

@@ -480,3 +480,24 @@ def test_planning_from_a_rough_mount_guess_still_keeps_the_board_in_view(tmp_pat
     raw = small_rig(plan={"groups": 1, "moves_per_group": 6, "wrist_guess": [0, 0, 0, 0, 0, 0]})
     summary = run_session(parse_rig(raw), tmp_path / "guess.mcap", progress=lambda line: None)
     assert summary.samples == 6 and summary.accepted["wrist"] == 6 and not summary.rejected
+
+
+def test_the_captures_detections_fill_the_recordings_detection_cache_exactly(full, monkeypatch):
+    # acquire.detection_prefill: the first offline load detects nothing, and what it reads from
+    # the cache is bit for bit what detecting the stored images again gives
+    from hybrid_handeye.calibrate import detect_run
+    from hybrid_handeye.calibrate.dataset import LoadOptions, load_dataset
+
+    session, summary, lines, out = full
+    detected = []
+    real = detect_run._run
+    monkeypatch.setattr(detect_run, "_run", lambda todo, *a, **k: detected.extend(todo) or real(todo, *a, **k))
+    cached = load_dataset(out, LoadOptions(workers=1))
+    assert detected == [] and len(cached.views) == 60
+    fresh = load_dataset(out, LoadOptions(workers=1, detection_cache=False))
+    assert len(detected) == 60
+    assert [(v.camera, v.sample, v.detector) for v in cached.views] == [(v.camera, v.sample, v.detector)
+                                                                         for v in fresh.views]
+    for a, b in zip(cached.views, fresh.views):
+        np.testing.assert_array_equal(a.corner_ids, b.corner_ids)
+        np.testing.assert_array_equal(a.corners_px, b.corners_px)
