@@ -252,9 +252,18 @@ def capture_sample(robot, cameras: dict, models: dict[str, CameraModel], judge: 
     sample = Sample(group=group, index=index, T_base_tcp=np.asarray(st.T_base_tcp, dtype=float).copy(),
                     joints=np.asarray(st.joints, dtype=float).copy(), controller_time_s=float(st.controller_time_s),
                     host_time_ns=int(st.host_time_ns))
+    def judged(item):
+        name, frame = item
+        return name, judge(models[name], frame, (reference or {}).get(name))
+
+    items = list(frames.items())
+    if len(items) == 1:
+        results = [judged(items[0])]
+    else:  # the cameras' views side by side (OpenCV's detectors release the GIL), in the cameras' order
+        with ThreadPoolExecutor(max_workers=len(items)) as pool:
+            results = list(pool.map(judged, items))
     sharp = {}
-    for name, frame in frames.items():
-        view, s = judge(models[name], frame, (reference or {}).get(name))
+    for name, (view, s) in results:
         sample.views[name] = view
         sharp[name] = s
     return Capture(sample, sharp)

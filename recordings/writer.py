@@ -257,7 +257,7 @@ class RecordingWriter:
             self.begin_group(group, host_time_ns=int(sample.host_time_ns))
         record = messages.encode_sample(sample, list(sample.views))
         # encode everything before adding any message, so a bad view leaves nothing half-written
-        prepared = [self._prepare_view(cam, view, sample) for cam, view in sample.views.items()]
+        prepared = self._prepare_views(sample)
         for v in prepared:
             ch = self._ch_cam[v.camera]
             if v.image is not None:
@@ -339,6 +339,17 @@ class RecordingWriter:
         return w
 
     # --- internals ---------------------------------------------------------------------------------
+
+    def _prepare_views(self, sample: Sample) -> list[messages.EncodedView]:
+        """Every view of ``sample`` encoded, in its order; the images side by side (the encoders
+        release the GIL), the first error raised."""
+        items = list(sample.views.items())
+        if sum(isinstance(v.image, np.ndarray) for _, v in items) < 2:
+            return [self._prepare_view(cam, view, sample) for cam, view in items]
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=len(items)) as pool:
+            return list(pool.map(lambda item: self._prepare_view(item[0], item[1], sample), items))
 
     def _prepare_view(self, cam: str, view: CameraView, sample: Sample) -> messages.EncodedView:
         if cam not in self._ch_cam:

@@ -148,7 +148,7 @@ def test_a_full_disk_during_acquire_names_the_samples_kept_and_the_resume_line(t
     def full_disk(self, sample):
         if self.samples_written >= 3:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(self.path))
-        write(self, sample)
+        return write(self, sample)
 
     monkeypatch.setattr(RecordingWriter, "write_sample", full_disk)
     assert main(["acquire", "--rig", str(rig), "--out", str(rec), "--quiet"]) == 2
