@@ -13,7 +13,8 @@ line, and the calibration it writes is checked to be the same in every run. The 
 a fresh copy of the input (default: the shipped real UR5 set) and a fresh user cache directory
 per run, calibrates it once (detection and solve from scratch) and again (both caches warm), and
 checks that both write the same calibration. Conditions: ``idle`` (nothing added; the machine's
-load average is printed, as it may be shared) and ``loaded`` (one ``while True: pass`` process
+load average is printed, as it may be shared, and the CPU seconds the command's processes used,
+what the wall time tends to on an idle machine) and ``loaded`` (one ``while True: pass`` process
 per core beside it, ended after the condition). Medians over the runs. Always exits 0 (a
 report, not a test).
 """
@@ -24,6 +25,7 @@ import argparse
 import hashlib
 import os
 import re
+import resource
 import shutil
 import statistics
 import subprocess
@@ -39,13 +41,16 @@ RESOLVE_TARGET = 0.10
 CLI = [sys.executable, "-m", "hybrid_handeye.acquire.cli"]
 
 
-def _run(args: list[str], env: dict) -> tuple[float, str]:
+def _run(args: list[str], env: dict) -> tuple[float, float, str]:
+    """``(wall s, CPU s of the command and its processes (user + system), stdout)``."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run(CLI + args, env=env, capture_output=True, text=True)
     dt = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if p.returncode != 0:
         raise RuntimeError(f"{' '.join(args)} exited {p.returncode}:\n{p.stderr[-2000:]}")
-    return dt, p.stdout
+    return dt, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime), p.stdout
 
 
 def _calibration_digest(out: Path) -> str:
@@ -56,21 +61,22 @@ def _calibration_digest(out: Path) -> str:
 
 
 def demo_runs(runs: int, env: dict) -> dict:
-    walls, stages, digests, table = [], [], set(), []
+    walls, cpus, stages, digests, table = [], [], [], set(), []
     for _ in range(runs):
         with tempfile.TemporaryDirectory() as d:
             out = Path(d) / "demo"
-            wall, text = _run(["demo", "--out", str(out)], env)
+            wall, cpu, text = _run(["demo", "--out", str(out)], env)
             digests.add(_calibration_digest(out))
         walls.append(wall)
+        cpus.append(cpu)
         m = re.search(r"time: ([\d.]+) s \(acquisition ([\d.]+) s, solve and report ([\d.]+) s\)", text)
         stages.append(tuple(float(v) for v in m.groups()) if m else (float("nan"),) * 3)
         table = [ln for ln in text.splitlines() if re.match(r"\s+(wrist|fixed)\s+(wrist|fixed)\s", ln)]
-    return {"wall": walls, "stages": stages, "digests": digests, "errors": table}
+    return {"wall": walls, "cpu": cpus, "stages": stages, "digests": digests, "errors": table}
 
 
 def resolve_runs(runs: int, env: dict, source: Path) -> dict:
-    first, second, same = [], [], []
+    first, second, cpu, same = [], [], [], []
     for _ in range(runs):
         with tempfile.TemporaryDirectory() as d:
             d = Path(d)
@@ -80,12 +86,13 @@ def resolve_runs(runs: int, env: dict, source: Path) -> dict:
             else:
                 shutil.copy2(source, data)
             run_env = {**env, "XDG_CACHE_HOME": str(d / "user-cache")}
-            t1, _ = _run(["calibrate", str(data), "--out", str(d / "first")], run_env)
-            t2, _ = _run(["calibrate", str(data), "--out", str(d / "second")], run_env)
+            t1, c1, _ = _run(["calibrate", str(data), "--out", str(d / "first")], run_env)
+            t2, c2, _ = _run(["calibrate", str(data), "--out", str(d / "second")], run_env)
             first.append(t1)
             second.append(t2)
+            cpu.append((c1, c2))
             same.append(_calibration_digest(d / "first") == _calibration_digest(d / "second"))
-    return {"first": first, "second": second, "same": same}
+    return {"first": first, "second": second, "cpu": cpu, "same": same}
 
 
 def _busy(n: int) -> list[subprocess.Popen]:
@@ -129,13 +136,14 @@ def main() -> int:
           f"medians of {a.runs} runs; load average (1 min) at the start and the end of each condition")
     if a.only in (None, "demo"):
         print("\nhandeye demo (5 x 10, seed 0), wall seconds of the command")
-        print(f"{'condition':<10} {'load':>11} {'median s':>9} {'runs s':>22} {'acq s':>6} {'solve s':>8} "
+        print(f"{'condition':<10} {'load':>11} {'median s':>9} {'runs s':>22} {'cpu s':>6} {'acq s':>6} {'solve s':>8} "
               f"{'budget s':>9} {'/ budget':>9} verdict  same numbers")
         for cond, l0, l1, demo, _ in rows:
             w, st, budget = demo["wall"], demo["stages"], DEMO_BUDGET_S[cond]
             verdict = "PASS" if _med(w) <= budget else "FAIL"
             print(f"{cond:<10} {l0:>5.1f}-{l1:<5.1f} {_med(w):>9.1f} {' '.join(f'{x:.1f}' for x in w):>22} "
-                  f"{_med([s[1] for s in st]):>6.1f} {_med([s[2] for s in st]):>8.1f} {budget:>9.0f} "
+                  f"{_med(demo['cpu']):>6.1f} {_med([s[1] for s in st]):>6.1f} {_med([s[2] for s in st]):>8.1f} "
+                  f"{budget:>9.0f} "
                   f"{_med(w) / budget:>9.2f} {verdict:<8} {'yes' if len(demo['digests']) == 1 else 'NO'}")
         print("calibration digest(s):", ", ".join(sorted(set().union(*(r[3]["digests"] for r in rows)))))
         for line in rows[-1][3]["errors"]:
@@ -143,13 +151,15 @@ def main() -> int:
     if a.only in (None, "resolve"):
         print(f"\nhandeye calibrate {a.input.name}: first (no caches) and second run, wall seconds")
         print(f"{'condition':<10} {'load':>11} {'first s':>8} {'second s':>9} {'runs first / second s':>36} "
-              f"{'second / first':>15} verdict  same result")
+              f"{'cpu first / second s':>21} {'second / first':>15} verdict  same result")
         for cond, l0, l1, _, res in rows:
             f, s = res["first"], res["second"]
             ratio = _med(s) / _med(f)
             runs = " ".join(f"{x:.1f}/{y:.1f}" for x, y in zip(f, s))
-            print(f"{cond:<10} {l0:>5.1f}-{l1:<5.1f} {_med(f):>8.1f} {_med(s):>9.2f} {runs:>36} {ratio:>14.1%} "
-                  f"{'PASS' if ratio <= RESOLVE_TARGET else 'FAIL':<8} {'yes' if all(res['same']) else 'NO'}")
+            cpu = f"{_med([c[0] for c in res['cpu']]):.1f} / {_med([c[1] for c in res['cpu']]):.2f}"
+            print(f"{cond:<10} {l0:>5.1f}-{l1:<5.1f} {_med(f):>8.1f} {_med(s):>9.2f} {runs:>36} {cpu:>21} "
+                  f"{ratio:>14.1%} {'PASS' if ratio <= RESOLVE_TARGET else 'FAIL':<8} "
+                  f"{'yes' if all(res['same']) else 'NO'}")
     return 0
 
 
