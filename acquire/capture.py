@@ -114,6 +114,7 @@ class ViewJudge:
         self.spec = board_spec
         self.settings = settings
         self.detector = BoardDetector(board_spec, settings.detector)
+        self.on_detected = None  # called (camera, host_time_ns, image, ViewResult) after each detection
 
     def __call__(self, cam: CameraModel, frame, reference: float | None = None) -> tuple[CameraView, float]:
         """``(view, sharpness)`` for one frame; the view keeps the image array (the recording
@@ -128,8 +129,10 @@ class ViewJudge:
                                f"{image.dtype}; expected an 8-bit grey or BGR image.")
         view = CameraView(camera=cam.name, host_time_ns=int(frame.host_time_ns), image=image,
                           image_format=s.image_format)
-        det = self.detector(image)
-        view.detection = det
+        found = self.detector.detect(image)
+        if self.on_detected is not None:
+            self.on_detected(cam.name, view.host_time_ns, image, found)
+        det = view.detection = found.detection
         sharp = sharpness(image)
         if det is None or det.count == 0:
             view.accepted, view.reject_reason = False, "not_seen"
@@ -251,9 +254,18 @@ def capture_sample(robot, cameras: dict, models: dict[str, CameraModel], judge: 
     sample = Sample(group=group, index=index, T_base_tcp=np.asarray(st.T_base_tcp, dtype=float).copy(),
                     joints=np.asarray(st.joints, dtype=float).copy(), controller_time_s=float(st.controller_time_s),
                     host_time_ns=int(st.host_time_ns))
+    def judged(item):
+        name, frame = item
+        return name, judge(models[name], frame, (reference or {}).get(name))
+
+    items = list(frames.items())
+    if len(items) == 1:
+        results = [judged(items[0])]
+    else:  # the cameras' views side by side (OpenCV's detectors release the GIL), in the cameras' order
+        with ThreadPoolExecutor(max_workers=len(items)) as pool:
+            results = list(pool.map(judged, items))
     sharp = {}
-    for name, frame in frames.items():
-        view, s = judge(models[name], frame, (reference or {}).get(name))
+    for name, (view, s) in results:
         sample.views[name] = view
         sharp[name] = s
     return Capture(sample, sharp)
