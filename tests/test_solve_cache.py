@@ -9,8 +9,9 @@ from hybrid_handeye.calibrate import pipeline, solve_cache
 from hybrid_handeye.calibrate.dataset import LoadOptions
 from hybrid_handeye.calibrate.result import read_calibration_yaml
 from hybrid_handeye.calibrate.solve_options import SolveOptions
-from hybrid_handeye.calibrate.synthetic import simulate, write_capture_folder
 from hybrid_handeye.recordings.rig import BoardSpec, CameraIntrinsics
+
+from tests.support.synthetic import simulate, write_capture_folder
 
 BOARD = BoardSpec(squares=(7, 5), square_length_m=0.04, marker_length_m=0.03)
 INTR = CameraIntrinsics((640, 480), np.array([[600.0, 0, 318], [0, 601.0, 242], [0, 0, 1]]),
