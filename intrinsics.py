@@ -58,6 +58,14 @@ class CameraIntrinsics:
         object.__setattr__(self, "K", np.asarray(self.K, dtype=float))
         object.__setattr__(self, "dist", np.asarray(self.dist, dtype=float).ravel())
 
+    @property
+    def width(self) -> int:
+        return self.size[0]
+
+    @property
+    def height(self) -> int:
+        return self.size[1]
+
     def to_dict(self) -> dict:
         return {"size": list(self.size), "K": self.K.tolist(), "dist": self.dist.tolist()}
 

@@ -98,7 +98,7 @@ def camera_models(rig, cameras: dict) -> tuple[dict[str, CameraModel], dict[str,
         else:
             intr = cam.intrinsics()
             K, dist = np.asarray(intr.K, float), np.asarray(intr.dist, float).ravel()
-            size = [intr.width, intr.height]
+            size = list(intr.size)
         models[name] = CameraModel(name, np.asarray(K, float), np.asarray(dist, float))
         intrinsics[name] = {"size": [int(size[0]), int(size[1])], "K": np.asarray(K, float).tolist(),
                             "dist": np.asarray(dist, float).ravel().tolist()}

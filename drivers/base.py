@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from hybrid_handeye import intrinsics
 from hybrid_handeye.drivers.errors import DriverError
+from hybrid_handeye.intrinsics import CameraIntrinsics
 from hybrid_handeye.settings import keys, parse_section
 
 
@@ -40,30 +41,13 @@ class RobotInfo:
     extra: dict = field(default_factory=dict)
 
 
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics with OpenCV distortion (4, 5, 8, 12 or 14 coefficients)."""
-
-    width: int
-    height: int
-    K: np.ndarray  # 3x3
-    dist: np.ndarray  # (n,)
-
-    def to_dict(self) -> dict:
-        return {
-            "size": [int(self.width), int(self.height)],
-            "K": np.asarray(self.K, dtype=float).tolist(),
-            "dist": np.asarray(self.dist, dtype=float).ravel().tolist(),
-        }
-
-
-def intrinsics_from_config(d, where: str) -> Intrinsics:
-    """A rig file's ``intrinsics`` mapping (size, K, dist) as :class:`Intrinsics`, read by the ground
-    floor's parser; an empty ``dist`` means no distortion."""
+def intrinsics_from_config(d, where: str) -> CameraIntrinsics:
+    """A rig file's ``intrinsics`` mapping (size, K, dist) as the ground floor's
+    :class:`CameraIntrinsics` (one intrinsics type for every layer); an empty ``dist`` means no
+    distortion."""
     if isinstance(d, dict) and isinstance(d.get("dist"), list | tuple) and not d["dist"]:
         d = {k: v for k, v in d.items() if k != "dist"}
-    i = intrinsics.parse_intrinsics(d, where, DriverError)
-    return Intrinsics(width=i.size[0], height=i.size[1], K=i.K, dist=i.dist)
+    return intrinsics.parse_intrinsics(d, where, DriverError)
 
 
 # The keys of every ``cameras.<name>`` section, whatever its driver: the rig file's parser
@@ -170,7 +154,7 @@ class Camera(Device):
         """The next frame; raises :class:`drivers.errors.DriverError` on a timeout."""
 
     @abc.abstractmethod
-    def intrinsics(self) -> Intrinsics: ...
+    def intrinsics(self) -> CameraIntrinsics: ...
 
     @abc.abstractmethod
     def device_id(self) -> str: ...

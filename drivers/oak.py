@@ -69,7 +69,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from hybrid_handeye.drivers.base import Camera, Frame, Intrinsics, camera_keys, camera_settings, intrinsics_from_config
+from hybrid_handeye.drivers.base import Camera, Frame, camera_keys, camera_settings, intrinsics_from_config
 from hybrid_handeye.drivers.errors import DriverError, FrameIntrinsicsMismatch
 from hybrid_handeye.drivers.oak_device import (  # noqa: F401 - the device listing, used through oak too
     OakDevice,
@@ -80,6 +80,7 @@ from hybrid_handeye.drivers.oak_device import (  # noqa: F401 - the device listi
     list_devices,
     share_devices,
 )
+from hybrid_handeye.intrinsics import CameraIntrinsics
 from hybrid_handeye.settings import setting
 
 SOCKET_ALIASES = {
@@ -114,7 +115,7 @@ def socket_name(value) -> str:
     raise DriverError(f"unknown OAK camera socket {value!r}; use one of: {valid}.")
 
 
-def frame_intrinsics_problem(transformation, intr: Intrinsics, tol_px: float = INTRINSICS_TOLERANCE_PX) -> str:
+def frame_intrinsics_problem(transformation, intr: CameraIntrinsics, tol_px: float = INTRINSICS_TOLERANCE_PX) -> str:
     """How a frame's own ``ImgTransformation`` contradicts ``intr`` ("" when it agrees within
     ``tol_px`` or carries nothing valid)."""
     if transformation is None or not transformation.isValid():
@@ -134,7 +135,7 @@ def frame_intrinsics_problem(transformation, intr: Intrinsics, tol_px: float = I
             f"{tol_px:g} px)")
 
 
-def frame_intrinsics(transformation, factory: Intrinsics) -> Intrinsics:
+def frame_intrinsics(transformation, factory: CameraIntrinsics) -> CameraIntrinsics:
     """The camera matrix a frame's own ``ImgTransformation`` carries, with the factory calibration's
     distortion (distortion acts on normalised coordinates, which a crop and a scale of the sensor
     window leave unchanged)."""
@@ -143,10 +144,10 @@ def frame_intrinsics(transformation, factory: Intrinsics) -> Intrinsics:
         raise DriverError(f"the OAK camera delivers {w}x{h} frames, not the configured "
                           f"{factory.width}x{factory.height}.")
     K = np.asarray(transformation.getIntrinsicMatrix(), dtype=float)
-    return Intrinsics(width=w, height=h, K=K, dist=np.asarray(factory.dist, dtype=float))
+    return CameraIntrinsics(size=(w, h), K=K, dist=np.asarray(factory.dist, dtype=float))
 
 
-def factory_intrinsics(calib, socket, size: tuple[int, int], dai=None) -> Intrinsics:
+def factory_intrinsics(calib, socket, size: tuple[int, int], dai=None) -> CameraIntrinsics:
     """Factory calibration of ``socket`` scaled/cropped to ``size`` (width, height)."""
     w, h = int(size[0]), int(size[1])
     has = getattr(calib, "hasCameraCalibration", None)
@@ -171,7 +172,7 @@ def factory_intrinsics(calib, socket, size: tuple[int, int], dai=None) -> Intrin
     if dist.size not in (4, 5, 8, 12, 14):
         raise DriverError(f"the OAK device's calibration for {socket.name} has {dist.size} "
                           "distortion coefficients; expected 14.")
-    return Intrinsics(width=w, height=h, K=K, dist=dist)
+    return CameraIntrinsics(size=(w, h), K=K, dist=dist)
 
 
 def _device_id(value) -> str | None:
@@ -231,7 +232,7 @@ class OakCamera(Camera):
         self.device.add(self)
         self._queue = None
         self._control = None
-        self._intrinsics: Intrinsics | None = None
+        self._intrinsics: CameraIntrinsics | None = None
         self.intrinsics_source = ""  # where the reported intrinsics come from (set on connect)
         self.lens_position: int | None = None
         self.has_autofocus = False
@@ -241,7 +242,7 @@ class OakCamera(Camera):
         cls._parse(name, dict(cfg or {}))
 
     @staticmethod
-    def _parse(name: str, cfg: dict) -> tuple[OakSettings, Intrinsics | None]:
+    def _parse(name: str, cfg: dict) -> tuple[OakSettings, CameraIntrinsics | None]:
         """The section's settings and its intrinsics override (None: the device's own)."""
         where = f"cameras.{name}"
         s = camera_settings(OakSettings, cfg, name)
@@ -443,7 +444,7 @@ class OakCamera(Camera):
                     "connected with. Fix: keep other programs from reconfiguring the device, and record "
                     "again (handeye acquire --resume keeps the samples taken so far).")
 
-    def intrinsics(self) -> Intrinsics:
+    def intrinsics(self) -> CameraIntrinsics:
         if self._intrinsics is None:
             raise DriverError(f"camera {self.name} is not connected; call connect() first.")
         return self._intrinsics

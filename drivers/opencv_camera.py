@@ -46,8 +46,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from hybrid_handeye.drivers.base import Camera, Frame, Intrinsics, camera_keys, camera_settings, intrinsics_from_config
+from hybrid_handeye.drivers.base import Camera, Frame, camera_keys, camera_settings, intrinsics_from_config
 from hybrid_handeye.drivers.errors import DriverError
+from hybrid_handeye.intrinsics import CameraIntrinsics
 from hybrid_handeye.settings import setting
 
 BACKENDS = {
@@ -101,7 +102,7 @@ class OpenCVSettings:
     timeout_s: float = setting(2.0, lo=0, lo_open=True)
 
 
-def _intrinsics(cfg: dict, where: str) -> Intrinsics:
+def _intrinsics(cfg: dict, where: str) -> CameraIntrinsics:
     d = cfg.get("intrinsics")
     if not d:
         raise DriverError(f"{where}.intrinsics is missing: an OpenCV camera carries no factory "
@@ -142,7 +143,7 @@ class OpenCVCamera(Camera):
         cls._parse(name, dict(cfg or {}))
 
     @staticmethod
-    def _parse(name: str, cfg: dict) -> tuple[Intrinsics, OpenCVSettings, tuple[int, int]]:
+    def _parse(name: str, cfg: dict) -> tuple[CameraIntrinsics, OpenCVSettings, tuple[int, int]]:
         """The section's intrinsics, settings and resolution (the intrinsics' size unless given)."""
         where = f"cameras.{name}"
         intr = _intrinsics(cfg, where)
@@ -299,7 +300,7 @@ class OpenCVCamera(Camera):
                               f"{self.resolution[1]}.")
         return Frame(image=np.ascontiguousarray(img), host_time_ns=int(t_ns), device_time_ns=device_time_ns)
 
-    def intrinsics(self) -> Intrinsics:
+    def intrinsics(self) -> CameraIntrinsics:
         return self._intr
 
     def device_id(self) -> str:

@@ -359,3 +359,24 @@ def test_function_length_checker_sees_a_long_function(tmp_path):
     long = "class C:\n    def long(self):\n" + "        x = 1\n" * (n - 1) + "        return x\n"  # n + 1
     (tmp_path / "m.py").write_text(fits + "\n\n" + long)
     assert _long_functions([tmp_path / "m.py"], tmp_path) == [f"m.py:{n + 4} long ({n + 1} lines)"]
+
+
+def _intrinsics_types(files, root: Path = ROOT) -> list[str]:
+    """Product classes named ``...Intrinsics`` other than the ground floor's CameraIntrinsics."""
+    out = []
+    for path in files:
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ClassDef) and node.name.endswith("Intrinsics"):
+                if (path.relative_to(root).as_posix(), node.name) != ("intrinsics.py", "CameraIntrinsics"):
+                    out.append(f"{path.relative_to(root)}:{node.lineno} {node.name}")
+    return out
+
+
+def test_one_intrinsics_type_for_every_layer():
+    assert _intrinsics_types([f for f, _ in _product_sources()]) == []
+
+
+def test_intrinsics_type_checker_sees_a_second_type(tmp_path):
+    (tmp_path / "drivers").mkdir()
+    (tmp_path / "drivers" / "base.py").write_text("class Intrinsics:\n    pass\n")
+    assert _intrinsics_types([tmp_path / "drivers" / "base.py"], tmp_path) == ["drivers/base.py:1 Intrinsics"]

@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from hybrid_handeye import intrinsics
 from hybrid_handeye import transforms as tf
-from hybrid_handeye.drivers.base import Camera, Frame, Intrinsics, camera_keys
+from hybrid_handeye.drivers.base import Camera, Frame, camera_keys
 from hybrid_handeye.drivers.errors import DriverError
 from hybrid_handeye.settings import gather, parse_section, setting
 
@@ -68,12 +68,11 @@ class SimCameraSettings:
     seed: int | None = setting(None, lo=0)  # None: from the camera's name
 
 
-def parse_intrinsics(d, where: str) -> Intrinsics:
-    """The camera's ``intrinsics`` mapping (the ground floor's parser) as the drivers' :class:`Intrinsics`."""
+def parse_intrinsics(d, where: str) -> intrinsics.CameraIntrinsics:
+    """The camera's ``intrinsics`` mapping, by the ground floor's parser (a DriverError when wrong)."""
     if d is None:
         raise DriverError(f"{where}: simulated cameras need 'intrinsics' with size, K and dist.")
-    i = intrinsics.parse_intrinsics(d, where, DriverError)
-    return Intrinsics(width=i.size[0], height=i.size[1], K=i.K, dist=i.dist)
+    return intrinsics.parse_intrinsics(d, where, DriverError)
 
 
 def parse_pose(p, where: str) -> np.ndarray:
@@ -102,7 +101,7 @@ class SimCamera(Camera):
         world.attach(self)
 
     @staticmethod
-    def parse_config(name: str, cfg: dict) -> tuple[str, np.ndarray, Intrinsics, SimCameraSettings]:
+    def parse_config(name: str, cfg: dict) -> tuple[str, np.ndarray, intrinsics.CameraIntrinsics, SimCameraSettings]:
         """The ``cameras.<name>`` section's mount, true pose, intrinsics and ``sim`` settings;
         raises one :class:`DriverError` naming every problem of them (checked before a rig's
         drivers are built, :func:`drivers.factory.check_rig_drivers`)."""
@@ -135,7 +134,7 @@ class SimCamera(Camera):
     def close(self) -> None:
         self._connected = False
 
-    def intrinsics(self) -> Intrinsics:
+    def intrinsics(self) -> intrinsics.CameraIntrinsics:
         return self._intrinsics
 
     def device_id(self) -> str:
