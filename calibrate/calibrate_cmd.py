@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from hybrid_handeye.calibrate import bag_options
-from hybrid_handeye.calibrate.methods import AUTO, METHODS, ML
+from hybrid_handeye.calibrate.methods import AUTO, METHODS
 
 
 def add_arguments(parser) -> None:
@@ -128,37 +128,26 @@ def run(args) -> int:
 
 
 def _solve_into(path: Path, suffix: str, out_dir: Path, args, options, guess):
-    """Solve ``path`` and write the result into ``out_dir``; returns it and the report's path (or None)."""
-    from hybrid_handeye.calibrate.result import write_calibration_yaml
+    """Solve ``path`` and write the result into ``out_dir`` (calibrate.pipeline, every input kind);
+    returns it and the report's path (or None)."""
+    from hybrid_handeye.calibrate import pipeline
+    from hybrid_handeye.calibrate.progress import Progress
 
-    report = None
-    if suffix == ".csv" and not path.is_dir():
-        from hybrid_handeye.calibrate.output import staged_output
-
+    pose_table = suffix == ".csv" and not path.is_dir()
+    if pose_table:
         refuse_image_options(args, path)
-        result, data = _calibrate_pose_table(path, args.method, options, guess, args.initial_guess)
-        from hybrid_handeye.calibrate.report import prepare_poses
-
-        prepare_poses(result, data, source=str(path))  # the derived warnings and the verdict, before writing
-        try:
-            with staged_output(out_dir) as stage:  # swapped in whole: never mixed with an older result
-                write_calibration_yaml(result, stage)
-                if options.report and _write_pose_report(result, data, stage, path, options.frames):
-                    report = out_dir / "report.html"
-        except OSError as exc:
-            raise _out_error(out_dir, exc) from None
-    else:  # an .mcap recording or a capture folder
-        from hybrid_handeye.calibrate import pipeline
-        from hybrid_handeye.calibrate.progress import Progress
-
-        progress = Progress(quiet=bool(getattr(args, "quiet", False)))
-        try:
-            result = pipeline.calibrate_path(path, out_dir, method=args.method, initial_guess=guess, options=options,
-                                             progress=progress)
-        finally:
+    progress = None if pose_table else Progress(quiet=bool(getattr(args, "quiet", False)))
+    try:
+        result = pipeline.calibrate_path(path, out_dir, method=args.method, initial_guess=guess, options=options,
+                                         progress=progress, guess_source=args.initial_guess)
+    except OSError as exc:
+        if not pose_table:
+            raise
+        raise _out_error(out_dir, exc) from None
+    finally:
+        if progress is not None:
             progress.finish()
-        if (out_dir / "report.html").exists() and options.report:
-            report = out_dir / "report.html"
+    report = out_dir / "report.html" if options.report and (out_dir / "report.html").exists() else None
     return result, report
 
 
@@ -214,67 +203,6 @@ def _out_error(out_dir: Path, exc: OSError):
     where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(out_dir) else ""
     return CalibrationInputError(f"--out {out_dir}: cannot write the result there: {why}{where}. Give a folder "
                                  "you can write to (it is created if missing).")
-
-
-def _calibrate_pose_table(path: Path, method: str, options, guess, guess_path: str | None):
-    from hybrid_handeye.calibrate.errors import CalibrationInputError, InconsistentPosesError, PoseTableError
-    from hybrid_handeye.calibrate.posetable import read_pose_table
-    from hybrid_handeye.calibrate.solvers import solve, to_result
-    from hybrid_handeye.calibrate.solvers.consistency import check_consistency, suspicious_samples
-
-    options.frames.check(("wrist", "fixed"))
-    data = read_pose_table(path)
-    try:
-        sol = solve(data, method=method, initial_guess=guess, handeye_method=options.handeye_method)
-    except CalibrationInputError as exc:
-        raise PoseTableError(exc, path) from exc
-    if sol.method == "paper" and not sol.converged and guess is not None:
-        res = sol.residuals
-        raise CalibrationInputError(
-            f"{path}: the paper method did not converge from the initial guess in {guess_path} "
-            f"({len(sol.iterations)} iterations; AXB vs YC residual {res['loop_rotation_deg_rms']:.3g} deg RMS), "
-            "so its answer would be wrong. Check that the file's X is T_tcp_wrist and Y is T_base_fixed "
-            "(rotation and metres), drop --initial-guess (the closed form then gives the start), or use "
-            "--method auto.")
-    try:
-        check_consistency(data, sol.X, sol.Y, source=str(path))
-    except InconsistentPosesError as exc:
-        if sol.method == ML or exc.mixups:  # ml down-weights already; a mix-up has its own fix
-            raise
-        raise PoseTableError(exc, hint="(--method auto also down-weights a few bad samples.)") from exc
-    if sol.outliers:
-        sol.warnings.append(f"the down-weighted samples are on {data.describe(sol.outliers[:20])} of {path}.")
-    elif sol.method != ML:
-        odd = suspicious_samples(data, sol.X, sol.Y)
-        if odd:
-            sol.warnings.append(f"{path}, {data.describe(odd[:20])}: fits far worse than the other samples (a "
-                                "wrong pose or group label?) and pulls this method's answer; check it, or use "
-                                "--method auto, which down-weights such samples.")
-    if guess is not None and sol.method in ("closed-form", "two-step"):
-        sol.warnings.append(f"{sol.method} does not use an initial guess; {guess_path} was ignored "
-                            "(only --method paper, ml and auto start from it).")
-    result = to_result(sol, wrist_name="wrist", fixed_name="fixed")
-    result.extra = {"input": str(path), **result.extra,
-                    "robot_kinematics": {"mode": "off", "applied": False,
-                                         "why": "a pose table has no joint angles: the robot's kinematic error is "
-                                                "not modelled (nor in the 1-sigma)"}}
-    return result, data
-
-
-def _write_pose_report(result, data, out_dir: Path, path: Path, frames) -> Path | None:
-    """report.html (and the exports) next to calibration.yaml; calibration.yaml stands on its own,
-    so a report that cannot be written is a warning."""
-    from hybrid_handeye.calibrate.report import write_pose_report
-
-    try:
-        return write_pose_report(result, data, out_dir, source=str(path), frames=frames)
-    except OSError as exc:
-        from hybrid_handeye.calibrate.output import drop_report
-
-        drop_report(out_dir)  # no half report beside the result
-        result.warnings.append(f"the report could not be written to {out_dir} ({exc.strerror or exc}); "
-                               "calibration.yaml is complete.")
-        return None
 
 
 def verdict_lines(result) -> list[str]:

@@ -12,6 +12,7 @@ Every solve attaches a :class:`calibrate.solve_record.SolveRecord` to its result
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 from hybrid_handeye.calibrate.errors import CalibrationInputError, DegenerateDataError
@@ -19,12 +20,15 @@ from hybrid_handeye.calibrate.methods import AUTO, METHODS, resolve
 from hybrid_handeye.calibrate.solvers.two_step import DEFAULT_HANDEYE_METHOD
 
 
-def calibrate_path(input_path, out_dir, method: str = AUTO, initial_guess=None, options=None, progress=None):
-    """Solve ``input_path`` (an .mcap recording or a capture folder), write ``out_dir/calibration.yaml``
-    and, when ``options.report``, the report, all written aside and swapped in together
-(:mod:`calibrate.output`). Returns the CalibrationResult.
+def calibrate_path(input_path, out_dir, method: str = AUTO, initial_guess=None, options=None, progress=None,
+                   guess_source: str | None = None):
+    """Solve ``input_path`` (an .mcap recording, a capture folder, a ROS 2 bag or a pose table
+    ``.csv``: the one entry point for every input kind), write ``out_dir/calibration.yaml`` and,
+    when ``options.report``, the report, all written aside and swapped in together
+    (:mod:`calibrate.output`). Returns the CalibrationResult.
 
-    ``initial_guess``: optional ``(X0, Y0)`` 4x4 for the first wrist and first fixed camera.
+    ``initial_guess``: optional ``(X0, Y0)`` 4x4 for the first wrist and first fixed camera
+    (``guess_source``: the file it came from, for messages).
     ``options``: a SolveOptions (None: the defaults). ``progress``: a calibrate.progress.Progress
     (board detection per view, the solver's iterations) or None (silent).
     """
@@ -36,8 +40,12 @@ def calibrate_path(input_path, out_dir, method: str = AUTO, initial_guess=None, 
 
     if method not in METHODS:
         raise CalibrationInputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}.")
-    method = resolve(method, images=True)
     opts = options or SolveOptions()
+    if Path(input_path).suffix.lower() == ".csv" and not Path(input_path).is_dir():  # a pose table: pose level
+        from hybrid_handeye.calibrate.pose_table_run import calibrate_pose_table
+
+        return calibrate_pose_table(Path(input_path), Path(out_dir), method, opts, initial_guess, guess_source)
+    method = resolve(method, images=True)
     dataset = load_dataset(input_path, opts.load, progress)
     if progress is not None:
         progress.line(f"board found in {len(dataset.views)} views of {len(dataset.samples)} samples")
