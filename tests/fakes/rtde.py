@@ -48,6 +48,9 @@ def emulated_controller(timeout_s: float = 60.0, **kwargs):
     kwargs.setdefault("perfect_robot", True)  # tests compare reported poses with commanded ones exactly
     kwargs.setdefault("script_ports", True)
     kwargs.setdefault("delay_scale", 0.05)  # power on, brake release and the 5 s unlock delay, 20x faster
+    # a bound, not a pace: the child's imports and its arm take over 15 s at a load of 30 on 2 cores (a
+    # port in use ends an attempt at once, so this does not slow the search for a free address)
+    kwargs.setdefault("startup_timeout_s", timeout_s)
     deadline = time.monotonic() + timeout_s
     rng = random.Random()
     while True:

@@ -13,7 +13,7 @@ import time
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.drivers.errors import DriverError
 from hybrid_handeye.drivers.sim.controller.protocol import DASHBOARD_PORT, RTDE_PORT
-from hybrid_handeye.drivers.sim.controller.server import HOST, SCRIPT_PORTS, RTDEServer
+from hybrid_handeye.drivers.sim.controller.server import HOST, SCRIPT_PORTS, ArmedCommand, RTDEServer
 from hybrid_handeye.drivers.sim.controller.sources import controller_model, robot_state_source
 from hybrid_handeye.drivers.sim.faults import ROBOT_MODE_POWER_OFF
 
@@ -86,7 +86,8 @@ def _control(server: RTDEServer, line: str) -> str:
         robot = getattr(server.state_source, "robot", None)
         if robot is None or len(args) < 2 or not args[0].isdigit() or args[1] in ("after", "quit"):
             return "error: after N COMMAND... needs a robot source (--sim / --rig), a count and a command"
-        threading.Thread(target=_after, args=(server, robot, int(args[0]), " ".join(args[1:])), daemon=True).start()
+        armed = server.arm(int(args[0]), " ".join(args[1:]), AFTER_UNDER_WAY_S)  # held from now on
+        threading.Thread(target=_after, args=(server, robot, armed), daemon=True).start()
     elif cmd == "stats":
         return (f"ok sent={server.packages_sent} frequency={server.requested_frequency} "
                 f"outputs={len(server.requested_outputs)}")
@@ -98,28 +99,26 @@ def _control(server: RTDEServer, line: str) -> str:
 
 
 AFTER_WAIT_S = 300.0  # an armed 'after' gives up when the arm has not been sent that many targets by then
-AFTER_UNDER_WAY_S = 0.1  # ... and acts this long after the arm set off: mid-move, the arm well on its way
+AFTER_UNDER_WAY_S = 0.1  # ... and acts this long (the arm's clock) after the arm set off: mid-move
 
 
-def _after(server: RTDEServer, robot, n: int, line: str) -> None:
-    """Carry out ``line`` once ``robot`` has been sent its ``n``-th target and is moving towards it
-    (at most 0.5 s after the target arrived, then AFTER_UNDER_WAY_S more; polled every 2 ms here, in
-    the controller, so that a fault test hits the move it means even on a loaded machine, after the
-    move was taken and the arm has left: a stop as the move is sent looks like a refusal). Bounded by
+def _after(server: RTDEServer, robot, armed: ArmedCommand) -> None:
+    """Carry out ``armed.line`` AFTER_UNDER_WAY_S into the arm's move to its ``armed.n``-th target, on the arm's
+    clock. The server holds every RTDE stream at that instant until it is done
+    (:meth:`RTDEServer.holds`), so the clients see it happen there, mid-move, however late this
+    thread runs on a loaded machine (a controller acts in the cycle it happens). Bounded by
     AFTER_WAIT_S."""
     deadline = time.monotonic() + AFTER_WAIT_S
-    while len(robot.commanded_targets) < n:
-        if time.monotonic() > deadline:
-            return
-        time.sleep(0.002)
-    moving_by = time.monotonic() + 0.5
-    while not robot.is_moving() and time.monotonic() < moving_by:
-        time.sleep(0.002)
-    time.sleep(AFTER_UNDER_WAY_S)
     try:
-        _control(server, line)
+        while (due := server.due(armed)) is None or robot.clock.now() < due:
+            if time.monotonic() > deadline:
+                return
+            time.sleep(0.002)
+        _control(server, armed.line)
     except (ValueError, IndexError, DriverError):
         pass
+    finally:
+        server.carried_out(armed)
 
 
 # a simulated UR5 without kinematic error or reading noise: it reports exactly the pose it was sent to

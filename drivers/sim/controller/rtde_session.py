@@ -29,6 +29,7 @@ if TYPE_CHECKING:
     from hybrid_handeye.drivers.sim.controller.server import RTDEServer
 
 MAX_LOOP_WAIT_S = 0.05  # every loop wakes at least this often to notice stop()
+HOLD_POLL_S = 0.001  # a held stream looks again this soon
 
 
 class RTDESession:
@@ -46,6 +47,8 @@ class RTDESession:
         self.next_send = 0.0
         self.generation = server.generation  # drop_connections() ends connections of older generations
         self.owner = f"RTDE client {id(self):x}"  # what holds the input registers this client set up
+        self.last_sent = -1.0  # the timestamp of the latest data package sent
+        self._stamp = -1.0
 
     def run(self) -> None:
         try:
@@ -63,12 +66,18 @@ class RTDESession:
                     while self._handle_one():
                         pass
                 if self.streaming and not self.server.paused and time.monotonic() >= self.next_send:
-                    self.conn.sendall(self._data_package())
+                    package = self._data_package()
+                    if package is None:  # held (an armed command is due) or this connection is over
+                        self.next_send = time.monotonic() + HOLD_POLL_S
+                        continue
+                    self.conn.sendall(package)
+                    self.last_sent = self._stamp
                     self.server.count_sent()
                     self.next_send = max(self.next_send + self.period, time.monotonic() - self.period)
         except OSError:
             return
         finally:
+            self.server.add_stream(self, False)
             self.server.release_inputs(self.owner)
             try:
                 self.conn.close()
@@ -123,9 +132,11 @@ class RTDESession:
             ok = bool(self.outputs) or bool(self.input_recipes)
             self.streaming = bool(self.outputs)
             self.next_send = time.monotonic()
+            self.server.add_stream(self, self.streaming)
             self.conn.sendall(message(msg_type, struct.pack(">B", 1 if ok else 0)))
         elif msg_type == CONTROL_PACKAGE_PAUSE:
             self.streaming = False
+            self.server.add_stream(self, False)
             self.conn.sendall(message(msg_type, struct.pack(">B", 1)))
         elif msg_type == DATA_PACKAGE and body:
             recipe = body[0]
@@ -139,8 +150,13 @@ class RTDESession:
         # TEXT_MESSAGE and anything else: nothing to answer.
         return True
 
-    def _data_package(self) -> bytes:
+    def _data_package(self) -> bytes | None:
+        """The next data package, or None when it must not go out: the connection's generation is
+        over (a drop) or the server holds the stream at an armed command (RTDEServer.holds)."""
         values = self.server.current_values()
+        self._stamp = float(values.get("timestamp", 0.0))
+        if not self.server.serving(self.generation) or self.server.holds(self._stamp):
+            return None
         parts = [struct.pack(">B", 1)]
         for name, t in zip(self.outputs, self.output_types):
             v = values.get(name)

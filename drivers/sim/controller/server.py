@@ -10,6 +10,7 @@ import socket
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 from hybrid_handeye.drivers.sim.controller import dashboard
 from hybrid_handeye.drivers.sim.controller.modes import RobotModes
@@ -34,6 +35,19 @@ from hybrid_handeye.drivers.sim.faults import (
 
 HOST = "127.0.0.1"
 SCRIPT_PORTS = (30001, 30002, 30003)  # primary, secondary and real-time interfaces: each takes a program
+
+
+@dataclass
+class ArmedCommand:
+    """A test's ``after N COMMAND``: due ``delay_s`` (the arm's clock) after every streaming client
+    was sent the state in which the control client had acknowledged the arm's ``n``-th move
+    (``due``, once known); ``done_at`` is the arm's time once it was carried out (None before)."""
+
+    n: int
+    line: str
+    delay_s: float
+    due: float | None = None
+    done_at: float | None = None
 
 
 class RTDEServer:
@@ -70,6 +84,9 @@ class RTDEServer:
         self.held_registers: dict[str, str] = {}  # input register -> who holds it ("EtherNet/IP", a client)
         self.program: ControlProgram | None = None
         self.program_log: list[str] = []  # what became of each uploaded program (bounded)
+        self.armed: list[ArmedCommand] = []  # the tests' 'after N COMMAND' (see holds())
+        self.acknowledged: dict[int, float] = {}  # arm's target count -> when the client acknowledged that move
+        self.streams: set = set()  # the RTDE sessions streaming now (their last_sent stamps)
         self.static_state = StaticState()
         self.state_source = state_source or self.static_state
         self.port = port
@@ -376,6 +393,60 @@ class RTDEServer:
             return
         finally:
             conn.close()
+
+    # -- armed commands ----------------------------------------------------------------------
+    def arm(self, n: int, line: str, delay_s: float) -> ArmedCommand:
+        """Arm ``line`` for ``delay_s`` into the arm's ``n``-th move (the caller carries it out)."""
+        armed = ArmedCommand(n, line, float(delay_s))
+        with self._lock:
+            self.armed.append(armed)
+        return armed
+
+    def add_stream(self, session, streaming: bool) -> None:
+        with self._lock:
+            (self.streams.add if streaming else self.streams.discard)(session)
+
+    def note_acknowledged(self, count: int) -> None:
+        """The control client cleared a command it saw done while the arm had ``count`` targets
+        (the first such for a count is its move's: ur_rtde's moveL returns then)."""
+        robot = self.robot
+        if robot is not None and count and count not in self.acknowledged:
+            self.acknowledged[count] = robot.clock.now()
+
+    def due(self, armed: ArmedCommand) -> float | None:
+        """When ``armed`` is due on the arm's clock: ``delay_s`` after every streaming client was
+        sent a package from after its move was acknowledged (None before), whatever the threads'
+        timing: the clients saw the move taken and under way before the command hits it."""
+        if armed.due is None:
+            acknowledged = self.acknowledged.get(armed.n)
+            with self._lock:
+                streams = list(self.streams)
+            if acknowledged is None or not streams or min(s.last_sent for s in streams) < acknowledged:
+                return None
+            armed.due = self.robot.clock.now() + armed.delay_s
+        return armed.due
+
+    def holds(self, timestamp: float) -> bool:
+        """Whether a package stamped ``timestamp`` must not be sent: an armed command was due by
+        then and its effect is not in the package (not carried out yet, or the values are older
+        than that). A controller acts in the cycle a thing happens; the emulator's threads may run
+        late on a loaded machine, so no client sees the arm past that instant without it."""
+        for armed in self.armed:
+            due = self.due(armed)
+            if due is not None and timestamp >= due and (armed.done_at is None or timestamp < armed.done_at):
+                return True
+        return False
+
+    def carried_out(self, armed: ArmedCommand) -> None:
+        import sys
+
+        robot = self.robot
+        armed.done_at = robot.clock.now() if robot is not None else 0.0
+        self._source_cache = (-1.0, {})  # the next package shows what the command did
+        due = self.due(armed)
+        if due is not None:  # how long the stream was held for it (this thread ran that late)
+            print(f"loopback controller: {armed.line!r} carried out {armed.done_at - due:.3f} s after it was due",
+                  file=sys.stderr, flush=True)
 
     # -- for the sessions ----------------------------------------------------------------------
     @property
