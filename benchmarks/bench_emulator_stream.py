@@ -13,8 +13,11 @@ driver sees), and the machine's load average. A report, not a test: exits 0.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -23,14 +26,27 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def measure(version: str, seconds: float) -> dict:
+def measure(version: str, seconds: float, tree: str | None = None) -> dict:
+    """One run; ``tree``: a folder holding an earlier ``hybrid_handeye`` whose emulator runs instead."""
     import threading
 
     from hybrid_handeye.drivers.ur import URRobot
 
     from tests.fakes.rtde import emulated_controller
 
-    with emulated_controller(controller_version=version) as sp:
+    env = os.environ.get("PYTHONPATH")
+    if tree:  # the emulator's child process imports the earlier tree (it comes first on its path)
+        os.environ["PYTHONPATH"] = tree + (os.pathsep + env if env else "")
+    try:
+        sp_context = emulated_controller(controller_version=version)
+        sp = sp_context.__enter__()
+    finally:
+        if env is None:
+            os.environ.pop("PYTHONPATH", None)
+        else:
+            os.environ["PYTHONPATH"] = env
+    with contextlib.ExitStack() as stack:
+        stack.push(sp_context)
         # the session's driver: ur_rtde's receive interface here, its control interface in a child process
         robot = URRobot({"driver": "ur", "host": sp.host, "stall_timeout_s": 30.0})
         robot.connect()
@@ -75,18 +91,46 @@ def _sent(sp) -> int:
     return int(sp.command("stats").split()[0].split("=", 1)[1])
 
 
+def _peer_tree(rev: str, into: str) -> str:
+    """The emulator of git revision ``rev`` (this checkout's history), unpacked under ``into``."""
+    root = Path(__file__).resolve().parents[1]
+    archive = subprocess.run(["git", "-C", str(root), "archive", rev, "--prefix=hybrid_handeye/"],
+                             check=True, capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", into], input=archive, check=True)
+    return into
+
+
+def _row(name: str, r: dict) -> str:
+    return (f"  {name:<10} {r['sent']:7.0f} /s of {r['asked']:.0f} ({r['sent'] / r['asked']:.2f})   gap p99 "
+            f"{r['gap_p99_ms']:6.1f} max {r['gap_max_ms']:6.1f} ms   lag p99 {r['lag_p99_ms']:6.1f} max "
+            f"{r['lag_max_ms']:6.1f} ms   load {r['load']:.1f}")
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--version", default="5.11.1.108318")
     p.add_argument("--seconds", type=float, default=15.0)
+    p.add_argument("--peer", metavar="REV", help="alternate runs with the emulator of this git revision")
+    p.add_argument("--runs", type=int, default=1, help="runs of each (alternating with --peer)")
     args = p.parse_args()
-    load = os.getloadavg()[0]
-    r = measure(args.version, args.seconds)
-    print(f"emulated controller {args.version}, {args.seconds:g} s, load average {load:.1f} on {os.cpu_count()} cores")
-    print(f"  packages sent        {r['sent']:7.0f} /s of {r['asked']:.0f} asked  ({r['sent'] / r['asked']:.2f})")
-    print(f"  receive: gap p99     {r['gap_p99_ms']:7.1f} ms   max {r['gap_max_ms']:.1f} ms")
-    print(f"  receive: lag p99     {r['lag_p99_ms']:7.1f} ms   max {r['lag_max_ms']:.1f} ms"
-          "  (the driver's stale_timeout_s is 500 ms; a longer stall is waited out)")
+    print(f"emulated controller {args.version}, {args.seconds:g} s a run, {os.cpu_count()} cores")
+    print("  (the driver's stale_timeout_s is 500 ms and ur_rtde drops a link after a 2.5 s gap; "
+          "a longer stall is waited out)")
+    results: dict[str, list[dict]] = {"now": [], "peer": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = _peer_tree(args.peer, tmp) if args.peer else None
+        for _ in range(args.runs):
+            for name, where in (("peer", tree), ("now", None)) if tree else (("now", None),):
+                load = os.getloadavg()[0]
+                r = measure(args.version, args.seconds, where)
+                r["load"] = load
+                results[name].append(r)
+                print(_row(name if name == "now" else f"{args.peer[:8]}", r), flush=True)
+    if tree:
+        med = {k: {m: float(np.median([r[m] for r in v])) for m in v[0]} for k, v in results.items()}
+        print(f"  medians now / {args.peer[:8]}: packages {med['now']['sent'] / med['peer']['sent']:.2f}x, "
+              f"gap max {med['now']['gap_max_ms'] / med['peer']['gap_max_ms']:.2f}x, "
+              f"lag max {med['now']['lag_max_ms'] / med['peer']['lag_max_ms']:.2f}x")
     return 0
 
 

@@ -51,12 +51,12 @@ def _run(raw, out, **kw) -> tuple[Session, list[str]]:
 
 def _commands(sp) -> list[str]:
     """The control script's latest commands as the emulator carried them out (``program``)."""
-    reply = sp.command("program")
+    reply = sp.command("program", timeout_s=OPERATOR_S)
     return reply.split("commands=", 1)[1].split(" log=", 1)[0].split(",")
 
 
 def _targets(sp) -> list[tuple[bool, np.ndarray, float, float]]:
-    reply = sp.command("targets")
+    reply = sp.command("targets", timeout_s=OPERATOR_S)
     out = []
     for item in filter(None, reply.split(";")):
         v = [float(x) for x in item.split()]
@@ -76,7 +76,7 @@ FAULTS = (
     (8, "power off", ("power on", "power release"), r"power off|control program stopped"),
     (10, "drop", (), r"lost the (RTDE|control) connection|stopped sending fresh data"),
 )
-OPERATOR_S = 60.0  # bound on each wait of the injector and of the operator's terminal
+OPERATOR_S = 60.0  # bound on each wait of the injector (its control lines: a loaded emulator answers late) and terminal
 REFUSED = 13  # the arm's target the controller refuses as a runtime error, after the faults' moves
 
 
@@ -111,12 +111,19 @@ def _inject_faults(sp, lines: list[str], terminal: Terminal, done: threading.Eve
     """The test's hand on the pendant while the session runs (a bounded background thread): each
     fault of FAULTS at its move, then, once the session asks, the operator's part on the pendant,
     a moment to look (as a person would), and Enter at every prompt until the session goes on."""
+    try:
+        _inject(sp, lines, terminal, done, log)
+    except RuntimeError as exc:  # the emulator did not answer a control line: said, not a silent thread
+        log.append(("injector", str(exc)))
+
+
+def _inject(sp, lines: list[str], terminal: Terminal, done: threading.Event, log: list) -> None:
     def until(pred) -> bool:
         return wait_until(lambda: done.is_set() or pred(), OPERATOR_S) and not done.is_set()
 
     for after, command, _, _ in FAULTS:  # armed in the controller: it sees the move start at once
-        sp.command(f"after {after} {command}")
-    sp.command(f"refuse {REFUSED}")  # and the controller refuses one move (a runtime error)
+        sp.command(f"after {after} {command}", timeout_s=OPERATOR_S)
+    sp.command(f"refuse {REFUSED}", timeout_s=OPERATOR_S)  # and the controller refuses one move (a runtime error)
     asked = 0  # prompts seen up to the last Enter: any later one belongs to the next fault
     for resumed, (after, command, pendant, _) in enumerate(FAULTS):  # each fault resumes once
         sent = after
@@ -131,7 +138,7 @@ def _inject_faults(sp, lines: list[str], terminal: Terminal, done: threading.Eve
             if pendant is not None:
                 program = _commands(sp)  # the program the fault interrupted, before any re-upload
             for line in pendant or ():
-                sp.command(line)
+                sp.command(line, timeout_s=OPERATOR_S)
             pendant = None
             time.sleep(0.2)
             asked = _said(lines)[0]

@@ -52,10 +52,11 @@ from hybrid_handeye import transforms as tf
 from hybrid_handeye.drivers.base import Robot, RobotInfo, RobotState
 from hybrid_handeye.drivers.errors import DriverError, RobotFault
 from hybrid_handeye.drivers.sim.clock import CLOCKS, SimClock
+from hybrid_handeye.drivers.sim.cycles import CycleTable
 from hybrid_handeye.drivers.sim.faults import FAULT_KINDS, FAULTS
 from hybrid_handeye.drivers.sim.motion import Motion, trapezoid
 from hybrid_handeye.drivers.sim.robot_settings import DEFAULT_START_JOINTS, SimRobotSettings
-from hybrid_handeye.kinematics import ArmKinematics, fk
+from hybrid_handeye.kinematics import ArmKinematics
 from hybrid_handeye.ur_arms import ARMS, controller_identity
 from scipy.spatial.transform import Rotation, Slerp
 
@@ -97,6 +98,7 @@ class SimRobot(Robot):
         true_params = self.arm_error.perturb(calibrated, rng((sim.kinematic_seed, 1)))
         self.true_kin = ArmKinematics(self.kin.tcp_offset, self.kin.joint_limits, params=true_params)
         self._reading_rng = rng((sim.seed, 2))
+        self._cycles = CycleTable(self.kin, self.arm_error.read, self._reading_rng)
         self.max_speed = sim.max_speed
         self.max_acceleration = sim.max_acceleration
         self.rot_speed = sim.rot_speed
@@ -110,6 +112,7 @@ class SimRobot(Robot):
         self._lock = threading.RLock()
         self._q = q0.copy()
         self._motion: Motion | None = None
+        self._last_motion: Motion | None = None  # the latest move, ended or not (halt_at)
         self._fault: str | None = None
         self._pending: list[tuple[float, str]] = []  # (sim time, fault kind or "disconnect")
         self._connected = False
@@ -226,27 +229,16 @@ class SimRobot(Robot):
         w = Rotation.from_matrix(Tb[:3, :3] @ Ta[:3, :3].T).as_rotvec() / (2 * dt)
         return np.concatenate([(Tb[:3, 3] - Ta[:3, 3]) / (2 * dt), w])
 
-    def rtde_values(self, dt: float = 1e-3) -> dict:
+    def rtde_values(self) -> dict:
         """The physical state as RTDE output variables (UR's names and units), e.g. the
         ``state_source`` of :class:`drivers.sim.controller.RTDEServer`; a fault sets ``safety_mode``
-        and ``safety_status_bits`` as the controller does. One instant for every value, and the
-        poses at it and ``dt`` either side in one batched forward kinematics (the emulator streams
-        this at up to 500 Hz)."""
+        and ``safety_status_bits`` as the controller does. The values of the latest controller cycle
+        (its time is ``timestamp``; :mod:`drivers.sim.cycles` computes them a chunk of cycles at a
+        time: the emulator streams this at up to 500 Hz)."""
         with self._lock:
             now = self._update()
-            m, fault = self._motion, self._fault
-            qs = np.stack([m.joints_at(t) for t in (now, now - dt, now + dt)]) if m is not None else self._q[None]
-            Ts = fk(qs, self.kin.params) @ self.kin.T_flange_tcp
-            T = self.arm_error.read(Ts[0], self._reading_rng)
-        q, qd, twist = qs[0], np.zeros(6), np.zeros(6)
-        if m is not None:
-            qd = (qs[2] - qs[1]) / (2 * dt)
-            twist = np.concatenate([(Ts[2, :3, 3] - Ts[1, :3, 3]) / (2 * dt),
-                                    tf.log_so3(Ts[2, :3, :3] @ Ts[1, :3, :3].T) / (2 * dt)])
-        pose = tf.pose6_from_T(T).tolist()
-        values = {"timestamp": now, "actual_q": q.tolist(), "actual_qd": qd.tolist(), "actual_TCP_pose": pose,
-                  "actual_TCP_speed": twist.tolist(), "target_q": q.tolist(), "target_qd": qd.tolist(),
-                  "target_TCP_pose": pose, "target_TCP_speed": twist.tolist()}
+            values = self._cycles.values(now, self._motion, self._q)
+            fault = self._fault
         if fault is not None:
             values.update(FAULTS.get(fault, {}))
         return values
@@ -283,7 +275,7 @@ class SimRobot(Robot):
                 raise
             self.commanded_targets.append(CommandedTarget(T, float(speed), float(acceleration), now, True))
             self._stop_requested = False
-            self._motion = motion
+            self._motion = self._last_motion = motion
         if asynchronous:
             return
         self.wait_until_steady()
@@ -392,7 +384,7 @@ class SimRobot(Robot):
             if slowing is None:
                 self._halt()
             else:
-                self._motion = slowing
+                self._motion = self._last_motion = slowing
             self._stop_requested = True
 
     def set_speed_fraction(self, fraction: float) -> None:
@@ -452,6 +444,17 @@ class SimRobot(Robot):
         with self._lock:
             self._pending.append((self.clock.now() + float(after_s), "disconnect"))
             self._update()
+
+    def halt_at(self, t: float) -> None:
+        """Stop the arm where its latest move had it at the simulated time ``t`` (no later than
+        now): an emulator's test fault that was due at ``t`` and that no client has seen the arm
+        go past (the stream was held there) acts there however late its thread ran."""
+        with self._lock:
+            now = self._update()
+            m = self._motion or self._last_motion
+            if m is not None and m.t0 <= t < m.end:
+                self._q = m.joints_at(min(t, now))
+            self._motion = None
 
     def clear_fault(self) -> None:
         with self._lock:

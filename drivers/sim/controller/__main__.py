@@ -99,21 +99,23 @@ def _control(server: RTDEServer, line: str) -> str:
 
 
 AFTER_WAIT_S = 300.0  # an armed 'after' gives up when the arm has not been sent that many targets by then
-AFTER_UNDER_WAY_S = 0.1  # ... and acts this long (the arm's clock) after the arm set off: mid-move
+AFTER_UNDER_WAY_S = 0.3  # ... and acts this long (the arm's clock) after it was sent: mid-move, well under way
 
 
 def _after(server: RTDEServer, robot, armed: ArmedCommand) -> None:
-    """Carry out ``armed.line`` AFTER_UNDER_WAY_S into the arm's move to its ``armed.n``-th target, on the arm's
-    clock. The server holds every RTDE stream at that instant until it is done
-    (:meth:`RTDEServer.holds`), so the clients see it happen there, mid-move, however late this
-    thread runs on a loaded machine (a controller acts in the cycle it happens). Bounded by
-    AFTER_WAIT_S."""
+    """Carry out ``armed.line`` AFTER_UNDER_WAY_S (the arm's clock) after the arm was sent its
+    ``armed.n``-th target, as if at that instant however late this thread runs on a loaded machine:
+    every RTDE stream is held there until it is done (:meth:`RTDEServer.holds`), so no client sees
+    the arm past it, and the arm stops where it was then (but for a dropped link, which does not
+    stop it). Bounded by AFTER_WAIT_S."""
     deadline = time.monotonic() + AFTER_WAIT_S
     try:
         while (due := server.due(armed)) is None or robot.clock.now() < due:
             if time.monotonic() > deadline:
                 return
             time.sleep(0.002)
+        if armed.line.split()[0] != "drop":
+            robot.halt_at(due)
         _control(server, armed.line)
     except (ValueError, IndexError, DriverError):
         pass

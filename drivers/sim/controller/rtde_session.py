@@ -3,6 +3,7 @@ recipes, start/pause, and data packages at the client's rate."""
 
 from __future__ import annotations
 
+import math
 import select
 import socket
 import struct
@@ -47,8 +48,6 @@ class RTDESession:
         self.next_send = 0.0
         self.generation = server.generation  # drop_connections() ends connections of older generations
         self.owner = f"RTDE client {id(self):x}"  # what holds the input registers this client set up
-        self.last_sent = -1.0  # the timestamp of the latest data package sent
-        self._stamp = -1.0
 
     def run(self) -> None:
         try:
@@ -71,13 +70,11 @@ class RTDESession:
                         self.next_send = time.monotonic() + HOLD_POLL_S
                         continue
                     self.conn.sendall(package)
-                    self.last_sent = self._stamp
                     self.server.count_sent()
-                    self.next_send = max(self.next_send + self.period, time.monotonic() - self.period)
+                    self.next_send = _next_slot(self.next_send, self.period, time.monotonic())
         except OSError:
             return
         finally:
-            self.server.add_stream(self, False)
             self.server.release_inputs(self.owner)
             try:
                 self.conn.close()
@@ -132,11 +129,9 @@ class RTDESession:
             ok = bool(self.outputs) or bool(self.input_recipes)
             self.streaming = bool(self.outputs)
             self.next_send = time.monotonic()
-            self.server.add_stream(self, self.streaming)
             self.conn.sendall(message(msg_type, struct.pack(">B", 1 if ok else 0)))
         elif msg_type == CONTROL_PACKAGE_PAUSE:
             self.streaming = False
-            self.server.add_stream(self, False)
             self.conn.sendall(message(msg_type, struct.pack(">B", 1)))
         elif msg_type == DATA_PACKAGE and body:
             recipe = body[0]
@@ -154,8 +149,7 @@ class RTDESession:
         """The next data package, or None when it must not go out: the connection's generation is
         over (a drop) or the server holds the stream at an armed command (RTDEServer.holds)."""
         values = self.server.current_values()
-        self._stamp = float(values.get("timestamp", 0.0))
-        if not self.server.serving(self.generation) or self.server.holds(self._stamp):
+        if not self.server.serving(self.generation) or self.server.holds(float(values.get("timestamp", 0.0))):
             return None
         parts = [struct.pack(">B", 1)]
         for name, t in zip(self.outputs, self.output_types):
@@ -163,3 +157,13 @@ class RTDESession:
             parts.append(pack_value(t, neutral_value(t) if v is None else v))
         return message(DATA_PACKAGE, b"".join(parts))
 
+
+
+def _next_slot(slot: float, period: float, now: float) -> float:
+    """The stream's next send time: the next slot of its fixed-rate grid after ``now``. Slots a
+    late thread missed are skipped, never sent in a burst (a controller's stream never sends late
+    packages in bulk: each is the state of its own cycle)."""
+    slot += period
+    if slot <= now:
+        slot += period * (math.floor((now - slot) / period) + 1)
+    return slot

@@ -39,14 +39,12 @@ SCRIPT_PORTS = (30001, 30002, 30003)  # primary, secondary and real-time interfa
 
 @dataclass
 class ArmedCommand:
-    """A test's ``after N COMMAND``: due ``delay_s`` (the arm's clock) after every streaming client
-    was sent the state in which the control client had acknowledged the arm's ``n``-th move
-    (``due``, once known); ``done_at`` is the arm's time once it was carried out (None before)."""
+    """A test's ``after N COMMAND``: due ``delay_s`` (the arm's clock) after the arm was sent its
+    ``n``-th target; ``done_at`` is the arm's time once it was carried out (None before)."""
 
     n: int
     line: str
     delay_s: float
-    due: float | None = None
     done_at: float | None = None
 
 
@@ -85,8 +83,6 @@ class RTDEServer:
         self.program: ControlProgram | None = None
         self.program_log: list[str] = []  # what became of each uploaded program (bounded)
         self.armed: list[ArmedCommand] = []  # the tests' 'after N COMMAND' (see holds())
-        self.acknowledged: dict[int, float] = {}  # arm's target count -> when the client acknowledged that move
-        self.streams: set = set()  # the RTDE sessions streaming now (their last_sent stamps)
         self.static_state = StaticState()
         self.state_source = state_source or self.static_state
         self.port = port
@@ -402,29 +398,10 @@ class RTDEServer:
             self.armed.append(armed)
         return armed
 
-    def add_stream(self, session, streaming: bool) -> None:
-        with self._lock:
-            (self.streams.add if streaming else self.streams.discard)(session)
-
-    def note_acknowledged(self, count: int) -> None:
-        """The control client cleared a command it saw done while the arm had ``count`` targets
-        (the first such for a count is its move's: ur_rtde's moveL returns then)."""
-        robot = self.robot
-        if robot is not None and count and count not in self.acknowledged:
-            self.acknowledged[count] = robot.clock.now()
-
     def due(self, armed: ArmedCommand) -> float | None:
-        """When ``armed`` is due on the arm's clock: ``delay_s`` after every streaming client was
-        sent a package from after its move was acknowledged (None before), whatever the threads'
-        timing: the clients saw the move taken and under way before the command hits it."""
-        if armed.due is None:
-            acknowledged = self.acknowledged.get(armed.n)
-            with self._lock:
-                streams = list(self.streams)
-            if acknowledged is None or not streams or min(s.last_sent for s in streams) < acknowledged:
-                return None
-            armed.due = self.robot.clock.now() + armed.delay_s
-        return armed.due
+        """When ``armed`` is due on the arm's clock (None while the arm has fewer targets)."""
+        sent = getattr(self.robot, "commanded_targets", ())
+        return sent[armed.n - 1].controller_time_s + armed.delay_s if len(sent) >= armed.n else None
 
     def holds(self, timestamp: float) -> bool:
         """Whether a package stamped ``timestamp`` must not be sent: an armed command was due by
