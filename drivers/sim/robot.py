@@ -64,6 +64,7 @@ __all__ = ["CLOCKS", "DEFAULT_START_JOINTS", "FAULT_KINDS", "CommandedTarget", "
 _PATH_STEP_M = 0.01
 _PATH_STEP_RAD = 0.05
 _MAX_JOINT_STEP = 0.35  # rad between consecutive path samples; more means a singularity or a flip
+FROZEN_RATE = 1e-9  # a frozen move's own time runs this fast (freeze_move: it stands still)
 
 
 @dataclass(frozen=True)
@@ -112,7 +113,8 @@ class SimRobot(Robot):
         self._lock = threading.RLock()
         self._q = q0.copy()
         self._motion: Motion | None = None
-        self._last_motion: Motion | None = None  # the latest move, ended or not (halt_at)
+        self._freezes: list[tuple[int, float]] = []  # (target number, s into its move) to stand still at
+        self._frozen: Motion | None = None
         self._fault: str | None = None
         self._pending: list[tuple[float, str]] = []  # (sim time, fault kind or "disconnect")
         self._connected = False
@@ -154,6 +156,8 @@ class SimRobot(Robot):
     def _update(self) -> float:
         """Advance the simulation to now (apply due faults, finish moves); returns sim time."""
         now = self.clock.now()
+        if self._freezes:
+            self._apply_freezes(now)
         if self._pending:
             due = sorted(p for p in self._pending if p[0] <= now)
             self._pending = [p for p in self._pending if p[0] > now]
@@ -275,7 +279,7 @@ class SimRobot(Robot):
                 raise
             self.commanded_targets.append(CommandedTarget(T, float(speed), float(acceleration), now, True))
             self._stop_requested = False
-            self._motion = self._last_motion = motion
+            self._motion = motion
         if asynchronous:
             return
         self.wait_until_steady()
@@ -384,7 +388,7 @@ class SimRobot(Robot):
             if slowing is None:
                 self._halt()
             else:
-                self._motion = self._last_motion = slowing
+                self._motion = slowing
             self._stop_requested = True
 
     def set_speed_fraction(self, fraction: float) -> None:
@@ -445,16 +449,33 @@ class SimRobot(Robot):
             self._pending.append((self.clock.now() + float(after_s), "disconnect"))
             self._update()
 
-    def halt_at(self, t: float) -> None:
-        """Stop the arm where its latest move had it at the simulated time ``t`` (no later than
-        now): an emulator's test fault that was due at ``t`` and that no client has seen the arm
-        go past (the stream was held there) acts there however late its thread ran."""
+    def freeze_move(self, n: int, after_s: float) -> None:
+        """A test's hold (the emulator's ``after N COMMAND``): the arm's ``n``-th move stands still
+        ``after_s`` (simulated) into it, the move not over, until :meth:`unfreeze`; exactly there
+        however late any thread looks (applied as the arm's time passes it)."""
+        with self._lock:
+            self._freezes.append((int(n), float(after_s)))
+
+    def unfreeze(self) -> None:
+        """The frozen move goes on from where it stood (at the speed slider's rate)."""
         with self._lock:
             now = self._update()
-            m = self._motion or self._last_motion
-            if m is not None and m.t0 <= t < m.end:
-                self._q = m.joints_at(min(t, now))
-            self._motion = None
+            if self._frozen is not None and self._frozen is self._motion:
+                self._motion.rescale(now, self._slider)
+            self._frozen = None
+
+    def _apply_freezes(self, now: float) -> None:
+        sent, m = self.commanded_targets, self._motion
+        for n, after_s in list(self._freezes):
+            if len(sent) < n:
+                continue
+            t = sent[n - 1].controller_time_s + after_s
+            if now < t:
+                continue
+            self._freezes.remove((n, after_s))
+            if m is not None and m.t0 <= sent[n - 1].controller_time_s and t < m.end:
+                m.rescale(t, FROZEN_RATE)  # the move's own time stops at t: the arm stands where it was then
+                self._frozen = m
 
     def clear_fault(self) -> None:
         with self._lock:

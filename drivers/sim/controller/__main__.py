@@ -99,28 +99,28 @@ def _control(server: RTDEServer, line: str) -> str:
 
 
 AFTER_WAIT_S = 300.0  # an armed 'after' gives up when the arm has not been sent that many targets by then
-AFTER_UNDER_WAY_S = 0.3  # ... and acts this long (the arm's clock) after it was sent: mid-move, well under way
+AFTER_UNDER_WAY_S = 0.3  # ... and the arm stands still this long (its clock) into that move until it is done
 
 
 def _after(server: RTDEServer, robot, armed: ArmedCommand) -> None:
-    """Carry out ``armed.line`` AFTER_UNDER_WAY_S (the arm's clock) after the arm was sent its
-    ``armed.n``-th target, as if at that instant however late this thread runs on a loaded machine:
-    every RTDE stream is held there until it is done (:meth:`RTDEServer.holds`), so no client sees
-    the arm past it, and the arm stops where it was then (but for a dropped link, which does not
-    stop it). Bounded by AFTER_WAIT_S."""
+    """Carry out ``armed.line`` in the middle of the arm's move to its ``armed.n``-th target,
+    however late this thread or the stream run on a loaded machine: the arm stands still
+    AFTER_UNDER_WAY_S into the move until the clients have seen it there and the control client's
+    moveL has returned (:meth:`RTDEServer.ready`); a dropped link lets it go on (a drop does not
+    stop an arm), a fault stops it there. Bounded by AFTER_WAIT_S."""
     deadline = time.monotonic() + AFTER_WAIT_S
     try:
-        while (due := server.due(armed)) is None or robot.clock.now() < due:
+        while not server.ready(armed):
             if time.monotonic() > deadline:
                 return
             time.sleep(0.002)
-        if armed.line.split()[0] != "drop":
-            robot.halt_at(due)
+        if armed.line.split()[0] == "drop":
+            robot.unfreeze()
         _control(server, armed.line)
     except (ValueError, IndexError, DriverError):
         pass
     finally:
-        server.carried_out(armed)
+        robot.unfreeze()
 
 
 # a simulated UR5 without kinematic error or reading noise: it reports exactly the pose it was sent to

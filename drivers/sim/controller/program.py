@@ -122,8 +122,10 @@ class ControlProgram:
                 break
             cmd = self._in_int(0)
             if cmd == 0:
-                executing = False
                 self._set_int(0, READY)
+                if executing:  # the client saw the command done and cleared it: the move is its
+                    self.server.note_acknowledged(len(self.robot.commanded_targets))
+                executing = False
             elif not executing:
                 executing = True
                 try:

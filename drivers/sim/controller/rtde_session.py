@@ -30,7 +30,6 @@ if TYPE_CHECKING:
     from hybrid_handeye.drivers.sim.controller.server import RTDEServer
 
 MAX_LOOP_WAIT_S = 0.05  # every loop wakes at least this often to notice stop()
-HOLD_POLL_S = 0.001  # a held stream looks again this soon
 
 
 class RTDESession:
@@ -48,6 +47,7 @@ class RTDESession:
         self.next_send = 0.0
         self.generation = server.generation  # drop_connections() ends connections of older generations
         self.owner = f"RTDE client {id(self):x}"  # what holds the input registers this client set up
+        self.last_sent = -1.0  # the timestamp of the latest data package sent
 
     def run(self) -> None:
         try:
@@ -65,16 +65,17 @@ class RTDESession:
                     while self._handle_one():
                         pass
                 if self.streaming and not self.server.paused and time.monotonic() >= self.next_send:
-                    package = self._data_package()
-                    if package is None:  # held (an armed command is due) or this connection is over
-                        self.next_send = time.monotonic() + HOLD_POLL_S
+                    package, stamp = self._data_package()
+                    if package is None:  # this connection is over (a drop)
                         continue
                     self.conn.sendall(package)
+                    self.last_sent = stamp
                     self.server.count_sent()
                     self.next_send = _next_slot(self.next_send, self.period, time.monotonic())
         except OSError:
             return
         finally:
+            self.server.add_stream(self, False)
             self.server.release_inputs(self.owner)
             try:
                 self.conn.close()
@@ -129,9 +130,11 @@ class RTDESession:
             ok = bool(self.outputs) or bool(self.input_recipes)
             self.streaming = bool(self.outputs)
             self.next_send = time.monotonic()
+            self.server.add_stream(self, self.streaming)
             self.conn.sendall(message(msg_type, struct.pack(">B", 1 if ok else 0)))
         elif msg_type == CONTROL_PACKAGE_PAUSE:
             self.streaming = False
+            self.server.add_stream(self, False)
             self.conn.sendall(message(msg_type, struct.pack(">B", 1)))
         elif msg_type == DATA_PACKAGE and body:
             recipe = body[0]
@@ -145,17 +148,18 @@ class RTDESession:
         # TEXT_MESSAGE and anything else: nothing to answer.
         return True
 
-    def _data_package(self) -> bytes | None:
-        """The next data package, or None when it must not go out: the connection's generation is
-        over (a drop) or the server holds the stream at an armed command (RTDEServer.holds)."""
+    def _data_package(self) -> tuple[bytes | None, float]:
+        """The next data package and its timestamp; no package once the connection's generation
+        is over (a drop: not even one more package after it)."""
         values = self.server.current_values()
-        if not self.server.serving(self.generation) or self.server.holds(float(values.get("timestamp", 0.0))):
-            return None
+        stamp = float(values.get("timestamp", 0.0))
+        if not self.server.serving(self.generation):
+            return None, stamp
         parts = [struct.pack(">B", 1)]
         for name, t in zip(self.outputs, self.output_types):
             v = values.get(name)
             parts.append(pack_value(t, neutral_value(t) if v is None else v))
-        return message(DATA_PACKAGE, b"".join(parts))
+        return message(DATA_PACKAGE, b"".join(parts)), stamp
 
 
 

@@ -39,13 +39,12 @@ SCRIPT_PORTS = (30001, 30002, 30003)  # primary, secondary and real-time interfa
 
 @dataclass
 class ArmedCommand:
-    """A test's ``after N COMMAND``: due ``delay_s`` (the arm's clock) after the arm was sent its
-    ``n``-th target; ``done_at`` is the arm's time once it was carried out (None before)."""
+    """A test's ``after N COMMAND`` (:meth:`RTDEServer.ready`): the arm's ``n``-th move stands
+    still ``delay_s`` into it until ``line`` is carried out."""
 
     n: int
     line: str
     delay_s: float
-    done_at: float | None = None
 
 
 class RTDEServer:
@@ -82,7 +81,8 @@ class RTDEServer:
         self.held_registers: dict[str, str] = {}  # input register -> who holds it ("EtherNet/IP", a client)
         self.program: ControlProgram | None = None
         self.program_log: list[str] = []  # what became of each uploaded program (bounded)
-        self.armed: list[ArmedCommand] = []  # the tests' 'after N COMMAND' (see holds())
+        self.acknowledged: dict[int, float] = {}  # arm's target count -> when the client acknowledged that move
+        self.streams: set = set()  # the RTDE sessions streaming now (their last_sent stamps)
         self.static_state = StaticState()
         self.state_source = state_source or self.static_state
         self.port = port
@@ -392,38 +392,34 @@ class RTDEServer:
 
     # -- armed commands ----------------------------------------------------------------------
     def arm(self, n: int, line: str, delay_s: float) -> ArmedCommand:
-        """Arm ``line`` for ``delay_s`` into the arm's ``n``-th move (the caller carries it out)."""
-        armed = ArmedCommand(n, line, float(delay_s))
+        """Arm ``line`` for ``delay_s`` into the arm's ``n``-th move: the arm stands still there
+        (:meth:`SimRobot.freeze_move`) until the caller carries it out once :meth:`ready`."""
+        self.robot.freeze_move(n, delay_s)
+        return ArmedCommand(n, line, float(delay_s))
+
+    def add_stream(self, session, streaming: bool) -> None:
         with self._lock:
-            self.armed.append(armed)
-        return armed
+            (self.streams.add if streaming else self.streams.discard)(session)
 
-    def due(self, armed: ArmedCommand) -> float | None:
-        """When ``armed`` is due on the arm's clock (None while the arm has fewer targets)."""
-        sent = getattr(self.robot, "commanded_targets", ())
-        return sent[armed.n - 1].controller_time_s + armed.delay_s if len(sent) >= armed.n else None
-
-    def holds(self, timestamp: float) -> bool:
-        """Whether a package stamped ``timestamp`` must not be sent: an armed command was due by
-        then and its effect is not in the package (not carried out yet, or the values are older
-        than that). A controller acts in the cycle a thing happens; the emulator's threads may run
-        late on a loaded machine, so no client sees the arm past that instant without it."""
-        for armed in self.armed:
-            due = self.due(armed)
-            if due is not None and timestamp >= due and (armed.done_at is None or timestamp < armed.done_at):
-                return True
-        return False
-
-    def carried_out(self, armed: ArmedCommand) -> None:
-        import sys
-
+    def note_acknowledged(self, count: int) -> None:
+        """The control client cleared a command it saw done while the arm had ``count`` targets
+        (the first such for a count is its move's: ur_rtde's moveL has returned)."""
         robot = self.robot
-        armed.done_at = robot.clock.now() if robot is not None else 0.0
-        self._source_cache = (-1.0, {})  # the next package shows what the command did
-        due = self.due(armed)
-        if due is not None:  # how long the stream was held for it (this thread ran that late)
-            print(f"loopback controller: {armed.line!r} carried out {armed.done_at - due:.3f} s after it was due",
-                  file=sys.stderr, flush=True)
+        if robot is not None and count and count not in self.acknowledged:
+            self.acknowledged[count] = robot.clock.now()
+
+    def ready(self, armed: ArmedCommand) -> bool:
+        """Whether ``armed`` can be carried out as a fault in the middle of its move, whatever the
+        threads' timing on a loaded machine: the arm stands ``delay_s`` into the move, the control
+        client acknowledged the move (its moveL returned) and every streaming client was sent a
+        package from after the arm stopped there (the client saw it under way)."""
+        sent = getattr(self.robot, "commanded_targets", ())
+        if len(sent) < armed.n or armed.n not in self.acknowledged:
+            return False
+        frozen = sent[armed.n - 1].controller_time_s + armed.delay_s
+        with self._lock:
+            streams = list(self.streams)
+        return self.robot.clock.now() >= frozen and bool(streams) and min(s.last_sent for s in streams) >= frozen
 
     # -- for the sessions ----------------------------------------------------------------------
     @property
