@@ -26,7 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def measure(version: str, seconds: float, tree: str | None = None) -> dict:
+def measure(version: str, seconds: float, tree: str | None = None, priority: bool = False) -> dict:
     """One run; ``tree``: a folder holding an earlier ``hybrid_handeye`` whose emulator runs instead."""
     import threading
 
@@ -38,7 +38,7 @@ def measure(version: str, seconds: float, tree: str | None = None) -> dict:
     if tree:  # the emulator's child process imports the earlier tree (it comes first on its path)
         os.environ["PYTHONPATH"] = tree + (os.pathsep + env if env else "")
     try:
-        sp_context = emulated_controller(controller_version=version)
+        sp_context = emulated_controller(controller_version=version, **({"priority": True} if priority else {}))
         sp = sp_context.__enter__()
     finally:
         if env is None:
@@ -112,6 +112,8 @@ def main() -> int:
     p.add_argument("--seconds", type=float, default=15.0)
     p.add_argument("--peer", metavar="REV", help="alternate runs with the emulator of this git revision")
     p.add_argument("--runs", type=int, default=1, help="runs of each (alternating with --peer)")
+    p.add_argument("--priority", action="store_true",
+                   help="today's emulator at a controller's priority, as sim-robot runs it (nice -10 if allowed)")
     args = p.parse_args()
     print(f"emulated controller {args.version}, {args.seconds:g} s a run, {os.cpu_count()} cores")
     print("  (the driver's stale_timeout_s is 500 ms and ur_rtde drops a link after a 2.5 s gap; "
@@ -122,7 +124,7 @@ def main() -> int:
         for _ in range(args.runs):
             for name, where in (("peer", tree), ("now", None)) if tree else (("now", None),):
                 load = os.getloadavg()[0]
-                r = measure(args.version, args.seconds, where)
+                r = measure(args.version, args.seconds, where, args.priority and name == "now")
                 r["load"] = load
                 results[name].append(r)
                 print(_row(name if name == "now" else f"{args.peer[:8]}", r), flush=True)

@@ -373,3 +373,11 @@ def test_robot_state_source_maps_a_plain_robot():
     assert v["actual_qd"] == pytest.approx([0.2] * 6)
     assert v["safety_status_bits"] == faults.FAULTS["emergency_stop"]["safety_status_bits"]
     assert src.robot is robot
+
+
+def test_a_late_stream_skips_the_slots_it_missed_instead_of_sending_them_in_a_burst():
+    from hybrid_handeye.drivers.sim.controller.rtde_session import _next_slot
+
+    assert _next_slot(1.000, 0.002, 1.0005) == pytest.approx(1.002)  # on time: the next slot
+    late = _next_slot(1.000, 0.002, 1.0131)  # woke 13 ms late: the next slot after now, on the grid
+    assert late == pytest.approx(1.014) and late > 1.0131

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hybrid_handeye.drivers.errors import DriverError, RobotFault
 from hybrid_handeye.drivers.sim.robot import SimRobot, trapezoid
+from hybrid_handeye.transforms import T_from_pose6
 
 # These tests check the motion mechanics against the reported pose to 1e-9, so they ask for a
 # perfect arm (no kinematic error, no reading noise); tests/test_sim_robot_error.py tests the error.
@@ -266,3 +267,38 @@ def test_rtde_values_mirror_the_state_for_a_loopback_server(robot):
     v = robot.rtde_values()
     assert v["safety_mode"] == FAULTS["protective_stop"]["safety_mode"]
     assert v["actual_TCP_speed"] == [0.0] * 6
+
+
+def test_a_frozen_move_stands_where_it_was_at_its_instant_however_late_it_is_looked_at():
+    """The emulator's 'after N COMMAND' holds the N-th move still this far into it: exactly there
+    (applied as the arm's time passes it), not where a late thread happens to look."""
+    cfg = {"sim": {"clock": "virtual", "time_scale": 1000, **PERFECT}}
+    with SimRobot(cfg) as frozen, SimRobot(cfg) as free:
+        T = _shifted(frozen.T_base_tcp_at(), [0.0, 0.2, 0.0])
+        frozen.freeze_move(2, 0.4)
+        for r in (frozen, free):
+            r.move_to(r.T_base_tcp_at(), 0.1, 0.5)  # move 1: nowhere (frozen only on the 2nd)
+            r.move_to(T, 0.1, 0.5, asynchronous=True)
+        t0 = frozen.commanded_targets[1].controller_time_s
+        assert free.commanded_targets[1].controller_time_s == t0  # the same virtual instants
+        frozen.clock.sleep(5.0)  # past the freeze and past where the move would have ended
+        free.clock.sleep(0.4)
+        q = free.joints_at()
+        assert np.abs(free.T_base_tcp_at()[:3, 3] - free.commanded_targets[0].T_base_tcp[:3, 3]).max() > 5e-3
+        np.testing.assert_allclose(frozen.joints_at(), q, atol=1e-6)  # stands where it was 0.4 s in
+        assert frozen.is_moving() and np.max(np.abs(frozen.joint_velocities())) < 1e-6  # the move not over
+        frozen.unfreeze()
+        frozen.wait_until_steady()
+        np.testing.assert_allclose(frozen.T_base_tcp_at(), T, atol=1e-6)  # then it goes on to the target
+
+
+def test_rtde_values_are_the_state_of_the_latest_2ms_cycle(robot):
+    T = _shifted(robot.T_base_tcp_at(), [0.0, 0.1, 0.0])
+    robot.move_to(T, 0.1, 0.5, asynchronous=True)
+    robot.clock.sleep(0.3)
+    for _ in range(3):
+        v = robot.rtde_values()
+        k = v["timestamp"] / 0.002
+        assert abs(k - round(k)) < 1e-6 and v["timestamp"] <= robot.clock.now()  # on the grid, not ahead
+        np.testing.assert_allclose(T_from_pose6(v["actual_TCP_pose"]), robot.T_base_tcp_at(v["timestamp"]),
+                                   atol=1e-9)

@@ -203,7 +203,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lenient", action="store_true",
                    help="the simulated arm's own turn limits and a dead stop instead of a controller's moveL "
                         "v/a for the turn and stopL's deceleration")
+    p.add_argument("--priority", action="store_true",
+                   help="ask the OS for a controller's scheduling priority (nice -10, when allowed)")
     args = p.parse_args(argv)
+    if args.priority:
+        from hybrid_handeye.drivers.sim.controller.process import controller_priority
+
+        print(f"loopback controller: {controller_priority()}", file=sys.stderr, flush=True)
     if args.rig and (args.perfect_robot or args.source):
         print("--rig takes the arm from the rig file: give its error as robot.sim.kinematic_error / reading_noise "
               "(null for a perfect arm) instead of --perfect-robot or --source", file=sys.stderr)

@@ -74,6 +74,9 @@ def run(args) -> int:
     except ValueError as exc:
         raise DriverError(f"--version {args.version}: {exc}.") from None
     robot.connect()
+    from hybrid_handeye.drivers.sim.controller.process import controller_priority
+
+    scheduled = controller_priority()  # before the server's threads start: they inherit it
     server = RTDEServer(state_source=source, controller_version=version, host=host, script_ports=SCRIPT_PORTS,
                         robot_model=model)
     try:
@@ -84,10 +87,12 @@ def run(args) -> int:
                           "holds them; stop it, or use another address such as --host 127.0.0.2.") from None
     if rig is not None:
         print(f"emulated UR controller {'.'.join(map(str, version))} on {host}: the {robot.arm} of {args.rig}; run\n"
-              f"  handeye acquire --rig {args.rig} --out REC.mcap --move\nCtrl-C to stop.", flush=True)
+              f"  handeye acquire --rig {args.rig} --out REC.mcap --move\n(running {scheduled})\nCtrl-C to stop.",
+              flush=True)
     else:
         print(f"emulated UR controller {'.'.join(map(str, version))} (simulated {robot.arm}) on {host}; "
-              f"point a rig file at it with\n  robot: {{driver: ur, host: {host}}}\nCtrl-C to stop.", flush=True)
+              f"point a rig file at it with\n  robot: {{driver: ur, host: {host}}}\n(running {scheduled})\n"
+              "Ctrl-C to stop.", flush=True)
     deadline = time.monotonic() + args.duration if args.duration > 0 else None
     try:
         while deadline is None or time.monotonic() < deadline:

@@ -14,6 +14,20 @@ from pathlib import Path
 
 from hybrid_handeye.drivers.sim.controller.protocol import DASHBOARD_PORT, RTDE_PORT
 
+CONTROLLER_NICENESS = -10  # the emulated controller's scheduling priority when the OS allows it
+
+
+def controller_priority(niceness: int = CONTROLLER_NICENESS) -> str:
+    """Ask the OS to schedule this process (and the threads it starts afterwards) ahead of
+    ordinary ones, as a controller's real-time loop is: its stream then keeps its rate on a
+    loaded machine. Returns what happened, for the start-up line (a user without the right to
+    raise priority gets the ordinary one: the stream may then pause under load)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, niceness)
+    except (PermissionError, OSError, AttributeError) as exc:
+        return f"at the ordinary priority (raising it was refused: {exc}); under load its stream may pause"
+    return f"at priority nice {niceness}"
+
 
 class ServerProcess:
     """``python -m hybrid_handeye.drivers.sim.controller`` in a child process, driven through its stdin.
@@ -28,7 +42,8 @@ class ServerProcess:
                  bind_retry_s: float = 10.0, source: str | None = None, sim: bool = False,
                  unlock_delay_s: float = 5.0, host: str = "127.0.0.1", script_ports: bool = False,
                  perfect_robot: bool = False, rig: str | None = None, delay_scale: float = 1.0,
-                 strict: bool = True):
+                 strict: bool = True, priority: bool = False):
+        self.priority = priority  # the child asks for a controller's priority (controller_priority)
         self.delay_scale = delay_scale  # the controller's delays (power on, brakes, unlock) times this
         self.strict = strict
         self.host = host
@@ -52,6 +67,7 @@ class ServerProcess:
                "--bind-retry", str(self.bind_retry_s), "--unlock-delay", str(self.unlock_delay_s),
                "--delay-scale", str(self.delay_scale)]
         cmd += [] if self.strict else ["--lenient"]
+        cmd += ["--priority"] if self.priority else []
         cmd += ["--source", self.source] if self.source else []
         cmd += ["--sim"] if self.sim else []
         cmd += ["--rig", self.rig] if self.rig else []
