@@ -124,11 +124,16 @@ def main() -> int:
         for _ in range(args.runs):
             for name, where in (("peer", tree), ("now", None)) if tree else (("now", None),):
                 load = os.getloadavg()[0]
-                r = measure(args.version, args.seconds, where, args.priority and name == "now")
+                label = name if name == "now" else args.peer[:8]
+                try:
+                    r = measure(args.version, args.seconds, where, args.priority and name == "now")
+                except Exception as exc:  # noqa: BLE001 - a run the loaded machine broke is a result too
+                    print(f"  {label:<10} failed at load {load:.1f}: {str(exc)[:150]}", flush=True)
+                    continue
                 r["load"] = load
                 results[name].append(r)
-                print(_row(name if name == "now" else f"{args.peer[:8]}", r), flush=True)
-    if tree:
+                print(_row(label, r), flush=True)
+    if tree and results["now"] and results["peer"]:
         med = {k: {m: float(np.median([r[m] for r in v])) for m in v[0]} for k, v in results.items()}
         print(f"  medians now / {args.peer[:8]}: packages {med['now']['sent'] / med['peer']['sent']:.2f}x, "
               f"gap max {med['now']['gap_max_ms'] / med['peer']['gap_max_ms']:.2f}x, "
