@@ -38,7 +38,7 @@ def measure(version: str, seconds: float, tree: str | None = None, priority: boo
     if tree:  # the emulator's child process imports the earlier tree (it comes first on its path)
         os.environ["PYTHONPATH"] = tree + (os.pathsep + env if env else "")
     try:
-        sp_context = emulated_controller(controller_version=version, **({"priority": True} if priority else {}))
+        sp_context = emulated_controller(controller_version=version, priority=priority)
         sp = sp_context.__enter__()
     finally:
         if env is None:

@@ -51,6 +51,9 @@ def emulated_controller(timeout_s: float = 60.0, **kwargs):
     # a bound, not a pace: the child's imports and its arm take over 15 s at a load of 30 on 2 cores (a
     # port in use ends an attempt at once, so this does not slow the search for a free address)
     kwargs.setdefault("startup_timeout_s", timeout_s)
+    # a controller's priority where the OS allows it (as handeye sim-robot): at a load of 25-40 on 2
+    # cores the emulator otherwise misses ur_rtde's own 5 s start of the control script (2 of 4 runs)
+    kwargs.setdefault("priority", True)
     deadline = time.monotonic() + timeout_s
     rng = random.Random()
     while True:
