@@ -170,10 +170,12 @@ def auto(tmp_path_factory):
             injector.start()
             try:
                 session.run()
-            except Exception:  # what the arm was sent, what the session said, the injector's log
-                for accepted, T, *_ in _targets(sp):
-                    print("target", "accepted" if accepted else "refused", np.round(tf.pose6_from_T(T)[:3], 4))
-                print("\n".join(lines), log, sep="\n")
+            except BaseException:  # what the arm was sent, what the session said, the injector's log (an
+                # interrupted session too: the terminal's "q" when nobody pressed Enter in time)
+                said = [f"target {'accepted' if ok else 'refused'} {np.round(tf.pose6_from_T(T)[:3], 4)}"
+                        for ok, T, *_ in _targets(sp)] + lines + [repr(log)]
+                (tmp / "diagnostics.txt").write_text("\n".join(said))  # kept by a worker that crashes too
+                print("\n".join(said))
                 raise
             finally:
                 done.set()
