@@ -77,6 +77,9 @@ FAULTS = (
     (10, "drop", (), r"lost the (RTDE|control) connection|stopped sending fresh data"),
 )
 OPERATOR_S = 60.0  # bound on each wait of the injector (its control lines: a loaded emulator answers late) and terminal
+# bound on the wait for the session to reach a fault's move (its start, planning and captures take
+# over a minute at a load of 30 on 2 cores; the session's end ends the wait at once)
+SESSION_S = 900.0
 REFUSED = 13  # the arm's target the controller refuses as a runtime error, after the faults' moves
 
 
@@ -118,8 +121,8 @@ def _inject_faults(sp, lines: list[str], terminal: Terminal, done: threading.Eve
 
 
 def _inject(sp, lines: list[str], terminal: Terminal, done: threading.Event, log: list) -> None:
-    def until(pred) -> bool:
-        return wait_until(lambda: done.is_set() or pred(), OPERATOR_S) and not done.is_set()
+    def until(pred, bound_s: float = OPERATOR_S) -> bool:
+        return wait_until(lambda: done.is_set() or pred(), bound_s) and not done.is_set()
 
     for after, command, _, _ in FAULTS:  # armed in the controller: it sees the move start at once
         sp.command(f"after {after} {command}", timeout_s=OPERATOR_S)
@@ -127,7 +130,7 @@ def _inject(sp, lines: list[str], terminal: Terminal, done: threading.Event, log
     asked = 0  # prompts seen up to the last Enter: any later one belongs to the next fault
     for resumed, (after, command, pendant, _) in enumerate(FAULTS):  # each fault resumes once
         sent = after
-        if not until(lambda n=after: len(_targets(sp)) >= n):
+        if not until(lambda n=after: len(_targets(sp)) >= n, SESSION_S):
             log.append((command, f"the session never sent move {after}"))
             return
         t0 = time.monotonic()
