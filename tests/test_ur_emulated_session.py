@@ -116,8 +116,8 @@ def _inject_faults(sp, lines: list[str], terminal: Terminal, done: threading.Eve
     a moment to look (as a person would), and Enter at every prompt until the session goes on."""
     try:
         _inject(sp, lines, terminal, done, log)
-    except RuntimeError as exc:  # the emulator did not answer a control line: said, not a silent thread
-        log.append(("injector", str(exc)))
+    except Exception as exc:  # noqa: BLE001 - e.g. the emulator did not answer: said, not a silent thread
+        log.append(("injector", repr(exc)))
 
 
 def _inject(sp, lines: list[str], terminal: Terminal, done: threading.Event, log: list) -> None:
