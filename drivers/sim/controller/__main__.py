@@ -82,11 +82,12 @@ def _control(server: RTDEServer, line: str) -> str:
         sent = list(getattr(robot, "commanded_targets", []))
         return "ok " + ";".join(" ".join([str(int(c.accepted))] + [f"{v:.9g}" for v in tf.pose6_from_T(c.T_base_tcp)]
                                          + [f"{c.speed:.9g}", f"{c.acceleration:.9g}"]) for c in sent)
-    elif cmd == "after":  # after N COMMAND...: COMMAND once the arm is on its way to its N-th target
+    elif cmd == "after":  # after N COMMAND...: COMMAND in the middle of the arm's N-th move (_after)
         robot = getattr(server.state_source, "robot", None)
-        if robot is None or len(args) < 2 or not args[0].isdigit() or args[1] in ("after", "quit"):
+        if (not hasattr(robot, "freeze_move") or len(args) < 2 or not args[0].isdigit()
+                or args[1] in ("after", "quit")):
             return "error: after N COMMAND... needs a robot source (--sim / --rig), a count and a command"
-        armed = server.arm(int(args[0]), " ".join(args[1:]), AFTER_UNDER_WAY_S)  # held from now on
+        armed = server.arm(int(args[0]), " ".join(args[1:]), AFTER_UNDER_WAY_S)  # that move will stand still
         threading.Thread(target=_after, args=(server, robot, armed), daemon=True).start()
     elif cmd == "stats":
         return (f"ok sent={server.packages_sent} frequency={server.requested_frequency} "
