@@ -52,10 +52,11 @@ from hybrid_handeye import transforms as tf
 from hybrid_handeye.drivers.base import Robot, RobotInfo, RobotState
 from hybrid_handeye.drivers.errors import DriverError, RobotFault
 from hybrid_handeye.drivers.sim.clock import CLOCKS, SimClock
+from hybrid_handeye.drivers.sim.cycles import CycleTable
 from hybrid_handeye.drivers.sim.faults import FAULT_KINDS, FAULTS
 from hybrid_handeye.drivers.sim.motion import Motion, trapezoid
 from hybrid_handeye.drivers.sim.robot_settings import DEFAULT_START_JOINTS, SimRobotSettings
-from hybrid_handeye.kinematics import ArmKinematics, fk
+from hybrid_handeye.kinematics import ArmKinematics
 from hybrid_handeye.ur_arms import ARMS, controller_identity
 from scipy.spatial.transform import Rotation, Slerp
 
@@ -63,6 +64,7 @@ __all__ = ["CLOCKS", "DEFAULT_START_JOINTS", "FAULT_KINDS", "CommandedTarget", "
 _PATH_STEP_M = 0.01
 _PATH_STEP_RAD = 0.05
 _MAX_JOINT_STEP = 0.35  # rad between consecutive path samples; more means a singularity or a flip
+FROZEN_RATE = 1e-9  # a frozen move's own time runs this fast (freeze_move: it stands still)
 
 
 @dataclass(frozen=True)
@@ -97,6 +99,7 @@ class SimRobot(Robot):
         true_params = self.arm_error.perturb(calibrated, rng((sim.kinematic_seed, 1)))
         self.true_kin = ArmKinematics(self.kin.tcp_offset, self.kin.joint_limits, params=true_params)
         self._reading_rng = rng((sim.seed, 2))
+        self._cycles = CycleTable(self.kin, self.arm_error.read, self._reading_rng)
         self.max_speed = sim.max_speed
         self.max_acceleration = sim.max_acceleration
         self.rot_speed = sim.rot_speed
@@ -110,6 +113,8 @@ class SimRobot(Robot):
         self._lock = threading.RLock()
         self._q = q0.copy()
         self._motion: Motion | None = None
+        self._freezes: list[tuple[int, float]] = []  # (target number, s into its move) to stand still at
+        self._frozen: Motion | None = None
         self._fault: str | None = None
         self._pending: list[tuple[float, str]] = []  # (sim time, fault kind or "disconnect")
         self._connected = False
@@ -151,6 +156,8 @@ class SimRobot(Robot):
     def _update(self) -> float:
         """Advance the simulation to now (apply due faults, finish moves); returns sim time."""
         now = self.clock.now()
+        if self._freezes:
+            self._apply_freezes(now)
         if self._pending:
             due = sorted(p for p in self._pending if p[0] <= now)
             self._pending = [p for p in self._pending if p[0] > now]
@@ -226,27 +233,16 @@ class SimRobot(Robot):
         w = Rotation.from_matrix(Tb[:3, :3] @ Ta[:3, :3].T).as_rotvec() / (2 * dt)
         return np.concatenate([(Tb[:3, 3] - Ta[:3, 3]) / (2 * dt), w])
 
-    def rtde_values(self, dt: float = 1e-3) -> dict:
+    def rtde_values(self) -> dict:
         """The physical state as RTDE output variables (UR's names and units), e.g. the
         ``state_source`` of :class:`drivers.sim.controller.RTDEServer`; a fault sets ``safety_mode``
-        and ``safety_status_bits`` as the controller does. One instant for every value, and the
-        poses at it and ``dt`` either side in one batched forward kinematics (the emulator streams
-        this at up to 500 Hz)."""
+        and ``safety_status_bits`` as the controller does. The values of the latest controller cycle
+        (its time is ``timestamp``; :mod:`drivers.sim.cycles` computes them a chunk of cycles at a
+        time: the emulator streams this at up to 500 Hz)."""
         with self._lock:
             now = self._update()
-            m, fault = self._motion, self._fault
-            qs = np.stack([m.joints_at(t) for t in (now, now - dt, now + dt)]) if m is not None else self._q[None]
-            Ts = fk(qs, self.kin.params) @ self.kin.T_flange_tcp
-            T = self.arm_error.read(Ts[0], self._reading_rng)
-        q, qd, twist = qs[0], np.zeros(6), np.zeros(6)
-        if m is not None:
-            qd = (qs[2] - qs[1]) / (2 * dt)
-            twist = np.concatenate([(Ts[2, :3, 3] - Ts[1, :3, 3]) / (2 * dt),
-                                    tf.log_so3(Ts[2, :3, :3] @ Ts[1, :3, :3].T) / (2 * dt)])
-        pose = tf.pose6_from_T(T).tolist()
-        values = {"timestamp": now, "actual_q": q.tolist(), "actual_qd": qd.tolist(), "actual_TCP_pose": pose,
-                  "actual_TCP_speed": twist.tolist(), "target_q": q.tolist(), "target_qd": qd.tolist(),
-                  "target_TCP_pose": pose, "target_TCP_speed": twist.tolist()}
+            values = self._cycles.values(now, self._motion, self._q)
+            fault = self._fault
         if fault is not None:
             values.update(FAULTS.get(fault, {}))
         return values
@@ -450,6 +446,34 @@ class SimRobot(Robot):
         with self._lock:
             self._pending.append((self.clock.now() + float(after_s), "disconnect"))
             self._update()
+
+    def freeze_move(self, n: int, after_s: float) -> None:
+        """A test's hold (the emulator's ``after N COMMAND``): the arm's ``n``-th move stands still
+        ``after_s`` (simulated) into it, the move not over, until :meth:`unfreeze`; exactly there
+        however late any thread looks (applied as the arm's time passes it)."""
+        with self._lock:
+            self._freezes.append((int(n), float(after_s)))
+
+    def unfreeze(self) -> None:
+        """The frozen move goes on from where it stood (at the speed slider's rate)."""
+        with self._lock:
+            now = self._update()
+            if self._frozen is not None and self._frozen is self._motion:
+                self._motion.rescale(now, self._slider)
+            self._frozen = None
+
+    def _apply_freezes(self, now: float) -> None:
+        sent, m = self.commanded_targets, self._motion
+        for n, after_s in list(self._freezes):
+            if len(sent) < n:
+                continue
+            t = sent[n - 1].controller_time_s + after_s
+            if now < t:
+                continue
+            self._freezes.remove((n, after_s))
+            if m is not None and m.t0 <= sent[n - 1].controller_time_s and t < m.end:
+                m.rescale(t, FROZEN_RATE)  # the move's own time stops at t: the arm stands where it was then
+                self._frozen = m
 
     def clear_fault(self) -> None:
         with self._lock:

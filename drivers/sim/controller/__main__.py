@@ -13,7 +13,7 @@ import time
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.drivers.errors import DriverError
 from hybrid_handeye.drivers.sim.controller.protocol import DASHBOARD_PORT, RTDE_PORT
-from hybrid_handeye.drivers.sim.controller.server import HOST, SCRIPT_PORTS, RTDEServer
+from hybrid_handeye.drivers.sim.controller.server import HOST, SCRIPT_PORTS, ArmedCommand, RTDEServer
 from hybrid_handeye.drivers.sim.controller.sources import controller_model, robot_state_source
 from hybrid_handeye.drivers.sim.faults import ROBOT_MODE_POWER_OFF
 
@@ -82,11 +82,13 @@ def _control(server: RTDEServer, line: str) -> str:
         sent = list(getattr(robot, "commanded_targets", []))
         return "ok " + ";".join(" ".join([str(int(c.accepted))] + [f"{v:.9g}" for v in tf.pose6_from_T(c.T_base_tcp)]
                                          + [f"{c.speed:.9g}", f"{c.acceleration:.9g}"]) for c in sent)
-    elif cmd == "after":  # after N COMMAND...: COMMAND once the arm is on its way to its N-th target
+    elif cmd == "after":  # after N COMMAND...: COMMAND in the middle of the arm's N-th move (_after)
         robot = getattr(server.state_source, "robot", None)
-        if robot is None or len(args) < 2 or not args[0].isdigit() or args[1] in ("after", "quit"):
+        if (not hasattr(robot, "freeze_move") or len(args) < 2 or not args[0].isdigit()
+                or args[1] in ("after", "quit")):
             return "error: after N COMMAND... needs a robot source (--sim / --rig), a count and a command"
-        threading.Thread(target=_after, args=(server, robot, int(args[0]), " ".join(args[1:])), daemon=True).start()
+        armed = server.arm(int(args[0]), " ".join(args[1:]), AFTER_UNDER_WAY_S)  # that move will stand still
+        threading.Thread(target=_after, args=(server, robot, armed), daemon=True).start()
     elif cmd == "stats":
         return (f"ok sent={server.packages_sent} frequency={server.requested_frequency} "
                 f"outputs={len(server.requested_outputs)}")
@@ -98,28 +100,28 @@ def _control(server: RTDEServer, line: str) -> str:
 
 
 AFTER_WAIT_S = 300.0  # an armed 'after' gives up when the arm has not been sent that many targets by then
-AFTER_UNDER_WAY_S = 0.1  # ... and acts this long after the arm set off: mid-move, the arm well on its way
+AFTER_UNDER_WAY_S = 0.3  # ... and the arm stands still this long (its clock) into that move until it is done
 
 
-def _after(server: RTDEServer, robot, n: int, line: str) -> None:
-    """Carry out ``line`` once ``robot`` has been sent its ``n``-th target and is moving towards it
-    (at most 0.5 s after the target arrived, then AFTER_UNDER_WAY_S more; polled every 2 ms here, in
-    the controller, so that a fault test hits the move it means even on a loaded machine, after the
-    move was taken and the arm has left: a stop as the move is sent looks like a refusal). Bounded by
-    AFTER_WAIT_S."""
+def _after(server: RTDEServer, robot, armed: ArmedCommand) -> None:
+    """Carry out ``armed.line`` in the middle of the arm's move to its ``armed.n``-th target,
+    however late this thread or the stream run on a loaded machine: the arm stands still
+    AFTER_UNDER_WAY_S into the move until the clients have seen it there and the control client's
+    moveL has returned (:meth:`RTDEServer.ready`); a dropped link lets it go on (a drop does not
+    stop an arm), a fault stops it there. Bounded by AFTER_WAIT_S."""
     deadline = time.monotonic() + AFTER_WAIT_S
-    while len(robot.commanded_targets) < n:
-        if time.monotonic() > deadline:
-            return
-        time.sleep(0.002)
-    moving_by = time.monotonic() + 0.5
-    while not robot.is_moving() and time.monotonic() < moving_by:
-        time.sleep(0.002)
-    time.sleep(AFTER_UNDER_WAY_S)
     try:
-        _control(server, line)
+        while not server.ready(armed):
+            if time.monotonic() > deadline:
+                return
+            time.sleep(0.002)
+        if armed.line.split()[0] == "drop":
+            robot.unfreeze()
+        _control(server, armed.line)
     except (ValueError, IndexError, DriverError):
         pass
+    finally:
+        robot.unfreeze()
 
 
 # a simulated UR5 without kinematic error or reading noise: it reports exactly the pose it was sent to
@@ -223,11 +225,17 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--lenient", action="store_true",
                    help="the simulated arm's own turn limits and a dead stop instead of a controller's moveL "
                         "v/a for the turn and stopL's deceleration")
+    p.add_argument("--priority", action="store_true",
+                   help="ask the OS for a controller's scheduling priority (nice -10, when allowed)")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.priority:
+        from hybrid_handeye.drivers.sim.controller.process import controller_priority
+
+        print(f"loopback controller: {controller_priority()}", file=sys.stderr, flush=True)
     if args.rig and (args.perfect_robot or args.source):
         print("--rig takes the arm from the rig file: give its error as robot.sim.kinematic_error / reading_noise "
               "(null for a perfect arm) instead of --perfect-robot or --source", file=sys.stderr)

@@ -10,6 +10,7 @@ import socket
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 from hybrid_handeye.drivers.sim.controller import dashboard
 from hybrid_handeye.drivers.sim.controller.modes import RobotModes
@@ -34,6 +35,16 @@ from hybrid_handeye.drivers.sim.faults import (
 
 HOST = "127.0.0.1"
 SCRIPT_PORTS = (30001, 30002, 30003)  # primary, secondary and real-time interfaces: each takes a program
+
+
+@dataclass
+class ArmedCommand:
+    """A test's ``after N COMMAND`` (:meth:`RTDEServer.ready`): the arm's ``n``-th move stands
+    still ``delay_s`` into it until ``line`` is carried out."""
+
+    n: int
+    line: str
+    delay_s: float
 
 
 class RTDEServer:
@@ -70,6 +81,8 @@ class RTDEServer:
         self.held_registers: dict[str, str] = {}  # input register -> who holds it ("EtherNet/IP", a client)
         self.program: ControlProgram | None = None
         self.program_log: list[str] = []  # what became of each uploaded program (bounded)
+        self.acknowledged: dict[int, float] = {}  # arm's target count -> when the client acknowledged that move
+        self.streams: set = set()  # the RTDE sessions streaming now (their last_sent stamps)
         self.static_state = StaticState()
         self.state_source = state_source or self.static_state
         self.port = port
@@ -376,6 +389,37 @@ class RTDEServer:
             return
         finally:
             conn.close()
+
+    # -- armed commands ----------------------------------------------------------------------
+    def arm(self, n: int, line: str, delay_s: float) -> ArmedCommand:
+        """Arm ``line`` for ``delay_s`` into the arm's ``n``-th move: the arm stands still there
+        (:meth:`SimRobot.freeze_move`) until the caller carries it out once :meth:`ready`."""
+        self.robot.freeze_move(n, delay_s)
+        return ArmedCommand(n, line, float(delay_s))
+
+    def add_stream(self, session, streaming: bool) -> None:
+        with self._lock:
+            (self.streams.add if streaming else self.streams.discard)(session)
+
+    def note_acknowledged(self, count: int) -> None:
+        """The control client cleared a command it saw done while the arm had ``count`` targets
+        (the first such for a count is its move's: ur_rtde's moveL has returned)."""
+        robot = self.robot
+        if robot is not None and count and count not in self.acknowledged:
+            self.acknowledged[count] = robot.clock.now()
+
+    def ready(self, armed: ArmedCommand) -> bool:
+        """Whether ``armed`` can be carried out as a fault in the middle of its move, whatever the
+        threads' timing on a loaded machine: the arm stands ``delay_s`` into the move, the control
+        client acknowledged the move (its moveL returned) and every streaming client was sent a
+        package from after the arm stopped there (the client saw it under way)."""
+        sent = getattr(self.robot, "commanded_targets", ())
+        if len(sent) < armed.n or armed.n not in self.acknowledged:
+            return False
+        frozen = sent[armed.n - 1].controller_time_s + armed.delay_s
+        with self._lock:
+            streams = list(self.streams)
+        return self.robot.clock.now() >= frozen and bool(streams) and min(s.last_sent for s in streams) >= frozen
 
     # -- for the sessions ----------------------------------------------------------------------
     @property
