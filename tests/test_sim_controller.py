@@ -381,3 +381,29 @@ def test_a_late_stream_skips_the_slots_it_missed_instead_of_sending_them_in_a_bu
     assert _next_slot(1.000, 0.002, 1.0005) == pytest.approx(1.002)  # on time: the next slot
     late = _next_slot(1.000, 0.002, 1.0131)  # woke 13 ms late: the next slot after now, on the grid
     assert late == pytest.approx(1.014) and late > 1.0131
+
+
+def test_a_closed_clients_registers_are_free_at_once_though_its_thread_has_not_noticed():
+    """A controller frees a closed connection's input registers at once: ur_rtde's reconnect after a
+    timeout must not be answered IN_USE by its former self, while a live client's stay held."""
+    from hybrid_handeye.drivers.sim.controller.rtde_session import RTDESession
+
+    server = rs.RTDEServer(controller_version=(5, 11, 1, 0))  # not started: no session threads
+    a, a_peer = socket.socketpair()
+    b, b_peer = socket.socketpair()
+    try:
+        first, second = RTDESession(server, a), RTDESession(server, b)
+        names = ["input_int_register_0", "input_double_register_0"]
+        assert server.claim_inputs(first.owner, names, holder=first) == []
+        assert server.claim_inputs(second.owner, names, holder=second) == names  # held by a live client
+        a_peer.sendall(b"\x00")  # data waiting is not a close
+        assert server.claim_inputs(second.owner, names, holder=second) == names
+        assert not first.peer_closed()
+        assert a.recv(1) == b"\x00"  # what the session's thread reads in its loop
+        a_peer.close()  # the first client is gone; its session thread would notice only later
+        assert first.peer_closed()
+        assert server.claim_inputs(second.owner, names, holder=second) == []
+        assert server.held_registers == {n: second.owner for n in names}
+    finally:
+        for s in (a, b, b_peer):
+            s.close()

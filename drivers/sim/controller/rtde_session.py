@@ -82,6 +82,15 @@ class RTDESession:
             except OSError:
                 pass
 
+    def peer_closed(self) -> bool:
+        """Whether the client has closed its end (its EOF is waiting, not yet read by this
+        session's thread); any other data waiting is left in place."""
+        try:
+            readable, _, _ = select.select([self.conn], [], [], 0)
+            return bool(readable) and self.conn.recv(1, socket.MSG_PEEK) == b""
+        except (OSError, ValueError):
+            return True
+
     def _handle_one(self) -> bool:
         if len(self.buf) < 3:
             return False
@@ -114,7 +123,7 @@ class RTDESession:
             names = [n for n in body.decode("ascii", "replace").split(",") if n]
             types = [INPUT_TYPES.get(n, "NOT_FOUND") for n in names]
             if "NOT_FOUND" not in types:  # a register another client or a fieldbus unit holds: IN_USE
-                taken = set(self.server.claim_inputs(self.owner, names))
+                taken = set(self.server.claim_inputs(self.owner, names, holder=self))
                 types = ["IN_USE" if n in taken else t for n, t in zip(names, types)]
                 if taken:
                     import sys

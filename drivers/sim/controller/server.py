@@ -79,6 +79,7 @@ class RTDEServer:
         self.speed_fraction = 1.0  # the pendant's speed slider (target_speed_fraction)
         self.refuse_at = 0  # the arm's target number whose movel the controller refuses (0: none)
         self.held_registers: dict[str, str] = {}  # input register -> who holds it ("EtherNet/IP", a client)
+        self._holders: dict[str, object] = {}  # a client owner -> its session (peer_closed())
         self.program: ControlProgram | None = None
         self.program_log: list[str] = []  # what became of each uploaded program (bounded)
         self.acknowledged: dict[int, float] = {}  # arm's target count -> when the client acknowledged that move
@@ -201,18 +202,28 @@ class RTDEServer:
         if self.robot is not None and hasattr(self.robot, "set_speed_fraction"):
             self.robot.set_speed_fraction(self.speed_fraction)
 
-    def claim_inputs(self, owner: str, names: list[str]) -> list[str]:
-        """Give ``owner`` (an RTDE session) the input registers ``names``; returns those another
-        owner holds (then nothing is claimed: the controller answers IN_USE for them)."""
+    def claim_inputs(self, owner: str, names: list[str], holder=None) -> list[str]:
+        """Give ``owner`` (an RTDE session, ``holder``) the input registers ``names``; returns those
+        another owner holds (then nothing is claimed: the controller answers IN_USE for them). A
+        client whose peer has closed its connection holds nothing, however late its own thread
+        notices: a controller frees a closed connection's registers at once, so a client's
+        reconnect (ur_rtde's own, after a timeout) is not answered IN_USE by its former self."""
         with self._lock:
+            gone = {o for o, h in self._holders.items() if o != owner and h.peer_closed()}
+            if gone:
+                self.held_registers = {n: o for n, o in self.held_registers.items() if o not in gone}
+                self._holders = {o: h for o, h in self._holders.items() if o not in gone}
             taken = [n for n in names if self.held_registers.get(n, owner) != owner]
             if not taken:
                 self.held_registers.update({n: owner for n in names})
+                if holder is not None:
+                    self._holders[owner] = holder
             return taken
 
     def release_inputs(self, owner: str) -> None:
         with self._lock:
             self.held_registers = {n: o for n, o in self.held_registers.items() if o != owner}
+            self._holders.pop(owner, None)
 
     @property
     def robot(self):
