@@ -5,12 +5,12 @@ Used by tests and the demo; ``yaml.safe_dump(example_rig())`` is a valid rig fil
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+from hybrid_handeye import transforms as tf
 
 
 def _T(rotvec, t) -> list:
     T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+    T[:3, :3] = tf.exp_so3(np.asarray(rotvec, dtype=float))
     T[:3, 3] = t
     return np.round(T, 12).tolist()
 

@@ -58,7 +58,6 @@ from hybrid_handeye.drivers.sim.motion import Motion, trapezoid
 from hybrid_handeye.drivers.sim.robot_settings import DEFAULT_START_JOINTS, SimRobotSettings
 from hybrid_handeye.kinematics import ArmKinematics
 from hybrid_handeye.ur_arms import ARMS, controller_identity
-from scipy.spatial.transform import Rotation, Slerp
 
 __all__ = ["CLOCKS", "DEFAULT_START_JOINTS", "FAULT_KINDS", "CommandedTarget", "SimClock", "SimRobot", "trapezoid"]
 _PATH_STEP_M = 0.01
@@ -230,7 +229,7 @@ class SimRobot(Robot):
             if m is None:
                 return np.zeros(6)
             Ta, Tb = self.kin.fk(m.joints_at(now - dt)), self.kin.fk(m.joints_at(now + dt))
-        w = Rotation.from_matrix(Tb[:3, :3] @ Ta[:3, :3].T).as_rotvec() / (2 * dt)
+        w = tf.log_so3(Tb[:3, :3] @ Ta[:3, :3].T) / (2 * dt)
         return np.concatenate([(Tb[:3, 3] - Ta[:3, 3]) / (2 * dt), w])
 
     def rtde_values(self) -> dict:
@@ -330,14 +329,13 @@ class SimRobot(Robot):
             raise DriverError(f"move target at {p} m is out of the simulated UR5's reach or joint limits.")
         T0 = self.kin.fk(q_start)
         L = float(np.linalg.norm(T[:3, 3] - T0[:3, 3]))
-        rots = Rotation.from_matrix(np.stack([T0[:3, :3], R]))
-        theta = float(np.linalg.norm((rots[1] * rots[0].inv()).as_rotvec()))
+        R0 = T0[:3, :3]
+        turn = tf.log_so3(R0.T @ R)  # the turn in the start's frame: the path is R0 exp(s turn), s in [0, 1]
+        theta = float(np.linalg.norm(turn))
         n = int(max(2, np.ceil(L / _PATH_STEP_M) + 1, np.ceil(theta / _PATH_STEP_RAD) + 1))
         s = np.linspace(0.0, 1.0, n)
-        slerp = Slerp([0.0, 1.0], rots)
-        Rs = slerp(s).as_matrix()
         path = np.tile(np.eye(4), (n, 1, 1))
-        path[:, :3, :3] = Rs
+        path[:, :3, :3] = [R0 @ tf.exp_so3(si * turn) for si in s]
         path[:, :3, 3] = T0[:3, 3] + s[:, None] * (T[:3, 3] - T0[:3, 3])
         # every sample after the start, each nearest the one before (the whole path's inverse at once)
         qs = np.vstack([q_start, self.kin.ik_path(path[1:], near=q_start)])
