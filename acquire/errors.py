@@ -5,6 +5,15 @@ class SessionError(Exception):
     """The session cannot go on for a reason the operator can fix (bad rig file setting,
     motion not allowed, board not seen); the message says what to do."""
 
+    says_how_to_continue = False  # the message already tells how to continue the recording (--resume)
+
+
+class SessionGaveUp(SessionError):
+    """The session stopped itself (board poses that failed again and again); the message says what
+    to change and how to continue the recording."""
+
+    says_how_to_continue = True
+
 
 class NotSteady(SessionError):
     """The arm did not come to rest within ``capture.steady_timeout_s``."""
@@ -24,6 +33,8 @@ class SessionStopped(SessionError):
     """A user-fixable error (the ``__cause__``, also in ``cause``) stopped a session after
     ``samples`` samples went to ``path``; the message adds that they are safe and ``hint``, how
     to continue once the cause is fixed."""
+
+    says_how_to_continue = True
 
     def __init__(self, cause: BaseException, samples: int, path, hint: str):
         super().__init__(f"{str(cause).rstrip()} The {samples} samples recorded so far are safe in {path}; once "

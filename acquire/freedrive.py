@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.acquire.capture import same_pose
-from hybrid_handeye.acquire.errors import NotSteady, SessionError
+from hybrid_handeye.acquire.errors import NotSteady, SessionGaveUp
 from hybrid_handeye.acquire.live_estimate import group_title, move_line
 
 if TYPE_CHECKING:
@@ -71,9 +71,9 @@ def freedrive_group(session: Session, gid: int, pos: int, hand=None) -> int:
     return got
 
 
-def freedrive_gave_up(failed: int, n_moves: int, timeout_s: float, path) -> SessionError:
+def freedrive_gave_up(failed: int, n_moves: int, timeout_s: float, path) -> SessionGaveUp:
     """The error that ends a freedrive session after ``failed`` incomplete groups in a row."""
-    return SessionError(f"{failed} board poses in a row got fewer than {n_moves} good views in freedrive "
+    return SessionGaveUp(f"{failed} board poses in a row got fewer than {n_moves} good views in freedrive "
                         f"(session.freedrive_timeout_s = {timeout_s:g} s each). Move the arm by hand to a new view "
                         "of the board and hold it still until it is captured (the simulated robot has no hand to "
                         f"move it: use plan.mode: auto), then --resume {path}.")

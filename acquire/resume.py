@@ -142,6 +142,6 @@ def stopped(exc: BaseException, samples: int, path, progress: Callable[[str], No
     if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
         return SessionError(f"the disk is full ({exc.filename or path}): the {samples} samples recorded before are "
                             f"safe in {path}. Free some space, then {hint(path)}.")
-    if isinstance(exc, DriverError | SessionError) and samples and "--resume" not in str(exc):
+    if isinstance(exc, DriverError | SessionError) and samples and not getattr(exc, "says_how_to_continue", False):
         return SessionStopped(exc, samples, path, hint(path))
     return None

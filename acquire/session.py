@@ -30,7 +30,7 @@ from hybrid_handeye.acquire.capture import (
     camera_models,
     capture_sample,
 )
-from hybrid_handeye.acquire.errors import RigSettingError, SessionError
+from hybrid_handeye.acquire.errors import RigSettingError, SessionError, SessionGaveUp
 from hybrid_handeye.acquire.faults import FaultGuard
 from hybrid_handeye.acquire.freedrive import freedrive_gave_up, freedrive_group
 from hybrid_handeye.acquire.group_moves import GroupMoves
@@ -280,7 +280,7 @@ class Session(GroupMoves):
                         raise freedrive_gave_up(failed, self.n_moves, self.session_settings.freedrive_timeout_s,
                                                 self.writer.path)
                     if failed >= MAX_INCOMPLETE_GROUPS:
-                        raise SessionError(
+                        raise SessionGaveUp(
                             f"{failed} board poses in a row gave fewer than {self.n_moves} good samples (see the "
                             "skip events: poses out of reach, refused by the envelope, or views rejected). Place "
                             "the board nearer the middle of the cameras' views, widen the motion section of the "

@@ -154,7 +154,7 @@ def _parsers(raw: dict, where: str, board, freedrive: bool | None) -> dict:
         try:
             return KinematicAccuracy.parse(robot.get("kinematic_accuracy"), where)
         except CalibrationInputError as e:
-            raise SessionError(str(e)) from None
+            raise SessionError(str(e)) from e
 
     def keep(name, parse):
         done[name] = parse()

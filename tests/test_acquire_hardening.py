@@ -398,3 +398,17 @@ def test_an_envelope_narrower_than_the_smallest_planned_turn_is_refused_before_c
     raw["plan"] = {"mode": "freedrive"}  # the operator moves the arm: no planned turns
     del raw["motion"]
     Session(parse_rig(raw), tmp_path / "r.mcap", progress=lambda line: None)
+
+
+def test_an_error_that_already_says_how_to_continue_is_not_wrapped_again(tmp_path):
+    """acquire.resume.stopped: a user error after some samples gains 'the samples are safe; continue
+    with --resume', unless it is one that already says how to continue (typed, not read from the text)."""
+    from hybrid_handeye.acquire.errors import SessionGaveUp
+    from hybrid_handeye.acquire.resume import resume_hint, stopped
+
+    path = tmp_path / "rec.mcap"
+    plain = stopped(SessionError("the board is not seen"), 7, path, print, resume_hint)
+    assert isinstance(plain, SessionStopped) and "7 samples" in str(plain) and f"--resume {path}" in str(plain)
+    gave_up = SessionGaveUp("3 board poses in a row gave too few samples ... then go on")  # no '--resume' in it
+    assert stopped(gave_up, 7, path, print, resume_hint) is None  # raised as it is
+    assert stopped(plain, 7, path, print, resume_hint) is None  # never wrapped twice

@@ -98,7 +98,7 @@ class KinematicAccuracy:
         try:
             return parse_section(cls, section, where, error=CalibrationInputError, prefix="robot.kinematic_accuracy.")
         except SettingsError as e:
-            raise CalibrationInputError(str(e)) from None
+            raise CalibrationInputError(str(e)) from e
 
     def sigmas(self) -> np.ndarray:
         """(24,) prior sigmas in :data:`NAMES` order (metres, radians)."""
