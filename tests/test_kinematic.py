@@ -11,7 +11,6 @@ from hybrid_handeye import kinematics
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle import bundle_adjust
 from hybrid_handeye.calibrate.bundle.kinematic import NAMES, KinematicAccuracy, arm_model
-from hybrid_handeye.calibrate.bundle.robot import _log_so3_batch
 from hybrid_handeye.calibrate.errors import CalibrationInputError
 
 from tests.support.synthetic import simulate
@@ -52,7 +51,7 @@ def test_sensitivities_predict_the_perturbed_arm(arm):
     T1 = kinematics.fk(Q, kinematics.DHParameters(*vec.reshape(4, 6)))
     RT = np.swapaxes(T0[:, :3, :3], 1, 2)
     got = np.concatenate([np.einsum("sij,sj->si", RT, T1[:, :3, 3] - T0[:, :3, 3]),
-                          np.einsum("sij,sj->si", RT, _log_so3_batch(T1[:, :3, :3] @ RT))], axis=1)
+                          np.einsum("sij,sj->si", RT, tf.log_so3(T1[:, :3, :3] @ RT))], axis=1)
     pred = np.einsum("skc,c->sk", L, d)
     assert np.max(np.abs(pred)) > 5e-4  # a real motion (m / rad) ...
     assert np.max(np.abs(got - pred)) < 1e-3 * np.max(np.abs(pred))  # ... predicted to first order

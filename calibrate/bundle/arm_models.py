@@ -16,7 +16,6 @@ from dataclasses import dataclass
 import numpy as np
 from hybrid_handeye import kinematics, ur_arms
 from hybrid_handeye import transforms as tf
-from hybrid_handeye.calibrate.bundle.robot import _log_so3_batch
 from hybrid_handeye.calibrate.errors import CalibrationInputError
 
 # the joints must reproduce the reported poses up to a constant base transform within these, else
@@ -52,7 +51,7 @@ def consistency(params: kinematics.DHParameters, Q: np.ndarray, A: np.ndarray, T
     F = kinematics.fk(Q, params) @ T_flange_tcp
     G = A @ np.array([tf.inv_T(f) for f in F])  # the base transform per sample: constant if consistent
     dt = G[:, :3, 3] - np.median(G[:, :3, 3], axis=0)
-    dr = _log_so3_batch(G[:, :3, :3] @ G[0, :3, :3].T)
+    dr = tf.log_so3(G[:, :3, :3] @ G[0, :3, :3].T)
     dr = dr - np.median(dr, axis=0)
     return float(np.max(np.linalg.norm(dt, axis=1)) * 1e3), float(np.degrees(np.max(np.linalg.norm(dr, axis=1))))
 

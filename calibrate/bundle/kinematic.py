@@ -65,7 +65,7 @@ from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle.arm_models import choose_arm
 from hybrid_handeye.calibrate.bundle.kinematic_scale import scale_basis, scale_summary
 from hybrid_handeye.calibrate.bundle.pose_field import PoseField
-from hybrid_handeye.calibrate.bundle.robot import ArmPoseTerms, _log_so3_batch
+from hybrid_handeye.calibrate.bundle.robot import ArmPoseTerms
 from hybrid_handeye.calibrate.errors import CalibrationInputError
 from hybrid_handeye.calibrate.result import sigma_of_covariance
 from hybrid_handeye.settings import SettingsError, parse_section, setting
@@ -143,7 +143,7 @@ class ArmModel:
                 v.flat[k] += sign * _H
                 T = kinematics.fk(Q, kinematics.DHParameters(*v)) @ self.T_flange_tcp
                 pm.append(np.concatenate([np.einsum("sij,sj->si", RT, T[:, :3, 3] - T0[:, :3, 3]),
-                                          np.einsum("sij,sj->si", RT, _log_so3_batch(T[:, :3, :3] @ RT))], axis=1))
+                                          np.einsum("sij,sj->si", RT, tf.log_so3(T[:, :3, :3] @ RT))], axis=1))
             out[:, :, c] = (pm[0] - pm[1]) / (2 * _H)
         return out
 

@@ -13,6 +13,7 @@ outlier (its images contradict its reported pose).
 from __future__ import annotations
 
 import numpy as np
+from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle.noise import NoiseLevels
 
 
@@ -33,16 +34,6 @@ def _chain(A: np.ndarray, kind: int):
     return np.eye(3), np.zeros(3)
 
 
-
-
-def _log_so3_batch(R: np.ndarray) -> np.ndarray:
-    """Rotation vectors of a stack of rotations below pi (small corrections)."""
-    v = 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
-    s = np.linalg.norm(v, axis=1)
-    c = 0.5 * (np.trace(R, axis1=1, axis2=2) - 1.0)
-    th = np.arctan2(s, c)
-    f = np.where(s > 1e-12, th / np.maximum(s, 1e-300), 1.0)
-    return v * f[:, None]
 
 
 class ArmPoseTerms:
@@ -75,7 +66,7 @@ class ArmPoseTerms:
         RT = np.swapaxes(self._A_stack[:, :3, :3], 1, 2)
         out = np.empty((len(T), 6))
         out[:, :3] = np.einsum("sij,sj->si", RT, T[:, :3, 3] - self._A_stack[:, :3, 3])
-        out[:, 3:] = np.einsum("sij,sj->si", RT, _log_so3_batch(T[:, :3, :3] @ RT))
+        out[:, 3:] = np.einsum("sij,sj->si", RT, tf.log_so3(T[:, :3, :3] @ RT))
         return out
 
     def add_prior(self, normal, st) -> None:
