@@ -83,14 +83,12 @@ def add_paper_noise(T: np.ndarray, sigma_rot_deg: float, sigma_t_mm: float, rng:
     """Table II's noise on transform(s) ``T`` (..., 4, 4): Gaussian with sigma ``sigma_rot_deg``
     on each of the Euler angles (:data:`EULER_SEQ`) and ``sigma_t_mm`` on each translation
     component (metres in, metres out)."""
-    from scipy.spatial.transform import Rotation
-
     T = np.asarray(T, dtype=float)
     flat = T.reshape(-1, 4, 4)
-    ang = Rotation.from_matrix(flat[:, :3, :3]).as_euler(EULER_SEQ)
+    ang = tf.euler_from_matrix(flat[:, :3, :3], EULER_SEQ)
     ang = ang + np.radians(sigma_rot_deg) * rng.standard_normal(ang.shape)
     out = flat.copy()
-    out[:, :3, :3] = Rotation.from_euler(EULER_SEQ, ang).as_matrix()
+    out[:, :3, :3] = [tf.matrix_from_euler(a, EULER_SEQ) for a in ang]
     out[:, :3, 3] += sigma_t_mm / 1000.0 * rng.standard_normal((flat.shape[0], 3))
     return out.reshape(T.shape)
 
