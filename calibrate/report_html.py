@@ -181,33 +181,27 @@ def _prediction_rows(val: dict) -> list[list[str]]:
              f(c["ratio"], ".2f")] for n, c in val["cameras"].items()]
 
 
-def _validation_section(data: ReportData) -> Section | None:
-    """``--validate K``: how well the result predicts the samples the solve did not use."""
-    val = data.result.extra.get("validation")
+def _prediction_section(data: ReportData, key: str) -> Section | None:
+    """How well the result predicts views it did not see: ``validation`` (``--validate K``: the
+    samples held out of the solve) or ``cross_validation`` (every sample, by a jackknife solve
+    that left it out: calibrate.validation.cross_validated)."""
+    val = data.result.extra.get(key)
     if not val:
         return None
-    rows = _prediction_rows(val)
-    return Section("validation", "Held-out prediction",
-                   text=f"Samples {', '.join(map(str, val['held_out_samples']))} were left out of the solve; their "
-                        "board corners predicted from their reported arm poses and this result (the board fitted on "
-                        "the other views), against the detected ones, beside what the 1-sigma, the arm's and the "
-                        "corners' noise predict (ratio about 1: the 1-sigma is honest).",
-                   table=(VALIDATION_HEADER, rows))
-
-
-def _cross_validation_section(data: ReportData) -> Section | None:
-    """Every sample predicted by a jackknife solve that left it out (calibrate.validation.cross_validated)."""
-    val = data.result.extra.get("cross_validation")
-    if not val:
-        return None
-    rows = _prediction_rows(val)
+    beside = ("beside what the 1-sigma, the arm's and the corners' noise predict (ratio about 1: the 1-sigma is "
+              "honest).")
+    if key == "validation":
+        return Section("validation", "Held-out prediction",
+                       text=f"Samples {', '.join(map(str, val['held_out_samples']))} were left out of the solve; their "
+                            "board corners predicted from their reported arm poses and this result (the board fitted "
+                            f"on the other views), against the detected ones, {beside}",
+                       table=(VALIDATION_HEADER, _prediction_rows(val)))
     return Section("cross-validation", "Prediction of new views (cross-validated)",
                    text=f"Each sample's board corners predicted from its reported arm pose by one of the "
                         f"{val['folds']} jackknife solves that left it out (the board fitted on that solve's "
-                        "views), against the detected ones: how well this result predicts views it has not seen, "
-                        "beside what the 1-sigma, the arm's and the corners' noise predict (ratio about 1: the "
-                        "1-sigma is honest).",
-                   table=(VALIDATION_HEADER[:1] + ["views"] + VALIDATION_HEADER[2:], rows))
+                        f"views), against the detected ones: how well this result predicts views it has not seen, "
+                        f"{beside}",
+                   table=(VALIDATION_HEADER[:1] + ["views"] + VALIDATION_HEADER[2:], _prediction_rows(val)))
 
 
 def _noise_section(data: ReportData) -> Section | None:
@@ -400,8 +394,8 @@ def sections(data: ReportData, figures, export_files) -> list[Section]:
         out.append(Section("uncertainty", "Uncertainty: the model's and the empirical 1-sigma", text=UNCERTAINTY_TEXT,
                            table=(UNCERTAINTY_HEADER, [_uncertainty_cells(r) for r in unc]),
                            items=tuple(disagreement_remarks(data)), warn=True))
-    for extra in (_cross_validation_section(data), _validation_section(data), _noise_section(data),
-                  _kinematics_section(data)):
+    for extra in (_prediction_section(data, "cross_validation"), _prediction_section(data, "validation"),
+                  _noise_section(data), _kinematics_section(data)):
         if extra is not None:
             out.append(extra)
     if data.intrinsics:
