@@ -22,6 +22,19 @@ def yaml_problem(exc: yaml.YAMLError) -> str:
     return f"{getattr(exc, 'problem', None) or 'a syntax error'}{where}"
 
 
+def load_mapping(text: str, where: str, error: type[Exception], sections: str) -> dict:
+    """``text`` (a file's YAML, ``where`` naming it) parsed into the mapping it must be; ``error``
+    naming the syntax error's line, or what the mapping holds (``sections``), otherwise."""
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise error(f"{where} is not valid YAML ({yaml_problem(exc)}). Fix the syntax (indentation, colons, "
+                    "brackets) and retry.") from None
+    if not isinstance(raw, dict):
+        raise error(f"{where} must be a YAML mapping with {sections}.")
+    return raw
+
+
 def _walk(text: str):
     """``(path, key, line, first_line_or_None)`` for every mapping key of the YAML ``text``
     (``path`` the keys above it; ``first_line_or_None`` the line where the same key was already

@@ -23,7 +23,7 @@ from hybrid_handeye.input_file import read_text
 from hybrid_handeye.intrinsics import CameraIntrinsics
 from hybrid_handeye.recordings.errors import RigFileError
 from hybrid_handeye.settings import gather, parse_section, problems_of, raise_all, setting
-from hybrid_handeye.yaml_text import duplicate_keys, locate_all, yaml_problem
+from hybrid_handeye.yaml_text import duplicate_keys, load_mapping, locate_all
 
 MOUNTS = ("wrist", "fixed")
 
@@ -101,13 +101,7 @@ def parse_rig(text: str | dict, path: Path | None = None) -> Rig:
         raw, duplicates = copy.deepcopy(text), []
     else:
         duplicates = duplicate_keys(text, where)
-        try:
-            raw = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise RigFileError(f"{where} is not valid YAML ({yaml_problem(exc)}). Fix the syntax (indentation, "
-                               "colons, brackets) and retry.") from None
-    if not isinstance(raw, dict):
-        raise RigFileError(f"{where} must be a YAML mapping with 'board' and 'cameras' keys.")
+        raw = load_mapping(text, where, RigFileError, "'board' and 'cameras' keys")
     cams_raw = raw.get("cameras")
 
     def no_cameras():
@@ -205,12 +199,7 @@ def load_bag_rig(path: str | Path) -> BagRig:
     where = f"rig file {path}"
     text = read_text(path, where, "A bag needs a rig file with at least the board "
                      "(board: {type: charuco, squares: [7, 5], square_length_m: 0.04, ...}).", RigFileError)
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise RigFileError(f"{where} is not valid YAML ({yaml_problem(exc)}). Fix the syntax and retry.") from None
-    if not isinstance(raw, dict):
-        raise RigFileError(f"{where} must be a YAML mapping with a 'board' section.")
+    raw = load_mapping(text, where, RigFileError, "a 'board' section")
     cams_raw = raw.get("cameras") or {}
 
     def cameras():

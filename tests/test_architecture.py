@@ -224,7 +224,7 @@ MCAP_WRITE = ("mcap.writer.Writer", "mcap_ros2.writer.Writer")
 FORMATS = {
     "MCAP recording": (("recordings/writer.py", "recordings/reader.py"), MCAP_WRITE + MCAP_READ),
     "ROS 2 bag (read only)": (("recordings/rosbag.py",), MCAP_READ),
-    "rig file": (("recordings/rig.py",), YAML_IO),
+    "rig file": (("recordings/rig.py", "yaml_text.py"), YAML_IO),  # the ground floor parses it for every layer
     "calibration.yaml": (("recordings/calibration_file.py",), YAML_IO),
     "initial guess (X, Y as YAML)": (("calibrate/result.py",), YAML_IO),
     "pose table and samples.csv (CSV lines)": (("calibrate/csv_text.py",), CSV_IO),
@@ -232,10 +232,7 @@ FORMATS = {
 }
 # Second owners being removed, each with the reason; an entry that no longer calls its primitive fails
 # (delete it then).
-PENDING = {
-    "drivers/sim/controller/__main__.py": "`handeye sim-robot --rig` reads the rig file in drivers/, which may "
-                                          "not import recordings/rig.py",
-}
+PENDING: dict[str, str] = {}
 
 
 def _primitive_calls(path: Path, primitives: set[str]) -> list[tuple[str, int]]:

@@ -130,20 +130,12 @@ PERFECT_ROBOT = {"kinematic_error": None, "reading_noise": None}
 
 def load_rig(path: str) -> dict:
     """A rig file as a plain mapping (``DriverError`` naming the file when it cannot be read)."""
-    import yaml
     from hybrid_handeye.input_file import read_text
-    from hybrid_handeye.yaml_text import yaml_problem
+    from hybrid_handeye.yaml_text import load_mapping
 
     text = read_text(path, f"rig file {path}", "Give the path of a rig YAML file (see examples/sim_rig.yaml).",
                      DriverError)
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise DriverError(f"rig file {path} is not valid YAML ({yaml_problem(exc)}). Fix the syntax and "
-                          "retry.") from None
-    if not isinstance(raw, dict):
-        raise DriverError(f"{path}: a rig file is a mapping with 'board', 'robot' and 'cameras' sections.")
-    return raw
+    return load_mapping(text, f"rig file {path}", DriverError, "'board', 'robot' and 'cameras' sections")
 
 
 def rig_arm(path: str, raw: dict):
