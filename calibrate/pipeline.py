@@ -128,7 +128,6 @@ def solve_image_level(dataset, initial_guess=None, options=None, progress=None, 
     in ``extra["arm_model_choice"]``)."""
     from hybrid_handeye.calibrate.bundle import BundleOptions
     from hybrid_handeye.calibrate.bundle.model_choice import ModelChoice, choose_by_jackknife
-    from hybrid_handeye.calibrate.validation import cross_validated
 
     opts = options or BundleOptions()
     initial = _initial(dataset, opts, initial_guess)
@@ -143,18 +142,15 @@ def solve_image_level(dataset, initial_guess=None, options=None, progress=None, 
                 progress.line(f"arm model {'errors-in-variables' if o.robot_error else 'exact'}:")
             return _solve_once(dataset, o, initial, progress)
 
-        choice, (out, res) = choose_by_jackknife(dataset, opts, solve)
+        choice, out = choose_by_jackknife(opts, solve)
         if choice is None:
             choice = ModelChoice("errors-in-variables", (), 0, "not chosen: too few samples for a jackknife")
         elif progress is not None:
             progress.line(f"arm model: {choice.chosen}")
     else:
-        out, res = _solve_once(dataset, opts, initial, progress)
+        out, _ = _solve_once(dataset, opts, initial, progress)
     if choice is not None:
         out.extra["arm_model_choice"] = choice.to_dict()
-    cv = cross_validated(dataset, res.jackknife_folds, out, res.cameras, opts.board_mount)
-    if cv is not None:
-        out.extra["cross_validation"] = cv.to_dict()
     return out
 
 
@@ -172,16 +168,21 @@ def _initial(dataset, opts, initial_guess) -> dict:
 
 
 def _solve_once(dataset, opts, initial: dict, progress):
-    """``(CalibrationResult deployed with the reported poses, BundleResult)`` of one bundle adjustment."""
+    """``(CalibrationResult deployed with the reported poses, its cross-validated prediction or
+    None)`` of one bundle adjustment; the prediction is also the result's ``cross_validation``."""
     from hybrid_handeye.calibrate.bundle import bundle_adjust
     from hybrid_handeye.calibrate.result import deploy_with_reported_poses
+    from hybrid_handeye.calibrate.validation import cross_validated
 
     res = bundle_adjust(dataset, opts, initial=initial, progress=progress)
     out = res.to_calibration_result(dataset, method=AUTO)
     out.extra = {"solver": IMAGE_SOLVER, **out.extra}
     out.record = bundle_record(res, dataset)
     deploy_with_reported_poses(out)  # matrix: the transforms that go with the controller's reported poses
-    return out, res
+    cv = cross_validated(dataset, res.jackknife_folds, out, res.cameras, opts.board_mount)
+    if cv is not None:
+        out.extra["cross_validation"] = cv.to_dict()
+    return out, cv
 
 
 def bundle_record(res, dataset):

@@ -345,12 +345,12 @@ def cross_validated(dataset, folds, result, solved: Mapping[str, np.ndarray], bo
     grow = K / (K - 1) if K > 1 else 1.0
     per: dict[str, list[CameraPrediction]] = {}
     unpredicted = 0
+    own = all(np.allclose(c.T, solved[n]) for n, c in result.cameras.items() if n in solved)
     for fold in folds:
         cams = {n: replace(c, T=np.asarray(c.T, dtype=float) @ tf.inv_T(solved[n]) @ fold.cameras[n],
                            covariance=None if c.covariance is None else np.asarray(c.covariance) * grow)
                 for n, c in result.cameras.items() if n in fold.cameras and n in solved}
         split = Split(training=frozenset(dataset.samples) - fold.held_out, held_out=fold.held_out)
-        own = all(np.allclose(c.T, solved[n]) for n, c in result.cameras.items() if n in solved)
         val = predict_held_out(dataset, split, replace(result, cameras=cams), board_mount,
                                boards=fold.boards if own else None)  # else refitted with the deployed cameras
         unpredicted += val.unpredicted

@@ -190,26 +190,23 @@ def choose_model(dataset, opts, k: int = FOLDS) -> ModelChoice:
 DEPLOYED_CHOICE = ("exact", "errors-in-variables")  # --arm-model choose: the models whose deployed transforms differ
 
 
-def choose_by_jackknife(dataset, opts, solve, names=DEPLOYED_CHOICE):
-    """``(choice, (result, bundle result) of the chosen)``: each candidate solved in full by
-    ``solve`` (BundleOptions -> its deployed CalibrationResult and BundleResult) and judged by its
-    own jackknife's prediction of the samples each of its solves left out (calibrate/validation.py
-    ``cross_validated``: the deployed transform through the reported poses), chosen by
-    :func:`choose`'s rule; no solve beyond the candidates' own. The choice is None when a candidate
-    has no jackknife (too few samples); then the last candidate's solve is returned."""
-    from hybrid_handeye.calibrate.validation import cross_validated
-
+def choose_by_jackknife(opts, solve, names=DEPLOYED_CHOICE):
+    """``(choice, the chosen's result)``: each candidate solved in full by ``solve`` (BundleOptions
+    -> its deployed CalibrationResult and that result's cross-validated prediction, or None:
+    calibrate/validation.py ``cross_validated``, the deployed transform through the reported poses,
+    from its own jackknife's solves) and chosen by :func:`choose`'s rule; no solve beyond the
+    candidates' own. The choice is None when a candidate has no jackknife (too few samples); then
+    the last candidate's result is returned."""
     solved, misfit, refused, folds = {}, {}, {}, 0
     for n in names:
         try:
-            out, res = solve(dataclasses.replace(opts, **{**CANDIDATES[n], "empirical_sigma": True}))
+            out, cv = solve(dataclasses.replace(opts, **{**CANDIDATES[n], "empirical_sigma": True}))
         except CalibrationInputError as exc:  # this model cannot explain the data (e.g. the board's scale)
             if n == names[-1] and not solved:
                 raise
             refused[n] = str(exc).split(". ")[0]
             continue
-        solved[n] = (out, res)
-        cv = cross_validated(dataset, res.jackknife_folds, out, res.cameras, opts.board_mount)
+        solved[n] = out
         if cv is not None:
             folds = cv.folds
             misfit[n] = {(c.camera, s): r * r for c in cv.cameras.values() for s, r in c.view_rms_px}
