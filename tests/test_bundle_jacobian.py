@@ -6,7 +6,8 @@ import pytest
 from hybrid_handeye.calibrate.board import object_points
 from hybrid_handeye.calibrate.bundle import BundleOptions
 from hybrid_handeye.calibrate.bundle.noise import NoiseLevels
-from hybrid_handeye.calibrate.bundle.problem import Problem, State
+from hybrid_handeye.calibrate.bundle.problem import Problem
+from hybrid_handeye.calibrate.bundle.state import State
 from hybrid_handeye.recordings.rig import CameraIntrinsics
 
 from tests.support.synthetic import default_intrinsics, simulate

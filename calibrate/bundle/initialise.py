@@ -11,7 +11,7 @@ import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle.diagnostics import scale_message
 from hybrid_handeye.calibrate.bundle.options import ROTATION_MISFIT_DEG, SCALE_OBSERVABLE
-from hybrid_handeye.calibrate.bundle.problem import State
+from hybrid_handeye.calibrate.bundle.state import State
 from hybrid_handeye.calibrate.errors import CalibrationInputError, DegenerateDataError
 
 

@@ -1,6 +1,6 @@
-"""The bundle adjustment's least-squares problem: the unknowns (:class:`State`), their layout
-in the parameter vector, the reprojection residuals and their analytic Jacobian, the normal
-equations (block-arrow, calibrate/lsq.py) and the Levenberg-Marquardt solve.
+"""The bundle adjustment's least-squares problem: the unknowns' layout in the parameter vector
+(their values: calibrate/bundle/state.py), the reprojection residuals and their analytic
+Jacobian, the normal equations (block-arrow, calibrate/lsq.py) and the Levenberg-Marquardt solve.
 
 Parameter layout: the dense part ``x`` is every camera's pose (6 each) and, when refined, its
 intrinsics (fx fy cx cy and the first distortion coefficients); the small blocks eliminated by
@@ -30,28 +30,9 @@ from hybrid_handeye.calibrate.bundle.kinematic import KinematicTerms
 from hybrid_handeye.calibrate.bundle.noise import NoiseLevels
 from hybrid_handeye.calibrate.bundle.options import N_REFINED_DIST, BundleOptions
 from hybrid_handeye.calibrate.bundle.robot import _chain, _cross_rows
+from hybrid_handeye.calibrate.bundle.state import State
 from hybrid_handeye.calibrate.lsq import BlockArrow, robust_weights
 from hybrid_handeye.recordings.rig import CameraIntrinsics
-
-
-class State:
-    def __init__(self, cams, boards, intr, tcp=None, kin=None):
-        self.cams = cams  # name -> 4x4
-        self.boards = boards  # group or "tool" -> 4x4
-        self.intr = intr  # name -> CameraIntrinsics
-        self.tcp = tcp if tcp is not None else {}  # sample -> estimated true T_base_tcp (errors in variables)
-        self.kin = kin  # the estimated DH corrections (calibrate/bundle/kinematic.py), None: not estimated
-
-    def copy_state(self):
-        return State({k: v.copy() for k, v in self.cams.items()}, {k: v.copy() for k, v in self.boards.items()},
-                      dict(self.intr), {k: v.copy() for k, v in self.tcp.items()},
-                      None if self.kin is None else self.kin.copy())
-
-    def drop_unobserved(self, views, active) -> None:
-        keys = {("tool" if "tool" in self.boards else v.group) for v, a in zip(views, active) if a}
-        for k in list(self.boards):
-            if k not in keys:
-                del self.boards[k]
 
 # ---------------------------------------------------------------------------------------------- the problem
 
