@@ -69,6 +69,17 @@ class CameraIntrinsics:
     def to_dict(self) -> dict:
         return {"size": list(self.size), "K": self.K.tolist(), "dist": self.dist.tolist()}
 
+    def gazebo_centre(self) -> tuple[float, float] | None:
+        """Gazebo's camera plugin reports the principal point ``((w + 1) / 2, (h + 1) / 2)``, while
+        the images it renders are centred at ``((w - 1) / 2, (h - 1) / 2)`` in OpenCV's pixel
+        convention (pixel centres at whole numbers): one pixel off in each axis. That centre when
+        this K's principal point is exactly Gazebo's (a calibrated camera's never is), else None."""
+        w, h = self.size
+        cx, cy = float(self.K[0, 2]), float(self.K[1, 2])
+        if abs(cx - (w + 1) / 2) > 1e-6 or abs(cy - (h + 1) / 2) > 1e-6:
+            return None
+        return (w - 1) / 2, (h - 1) / 2
+
 
 def parse_intrinsics(d, where: str, error: type[Exception] = SettingsError) -> CameraIntrinsics:
     """``d`` (``{size: [w, h], K: 3x3, dist: [...]}``) as :class:`CameraIntrinsics` (the validator

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bag_options import BagOptions
-from hybrid_handeye.calibrate.dataset import CHUNK, Dataset, LoadOptions, View, _ticker
+from hybrid_handeye.calibrate.dataset import CHUNK, Dataset, LoadOptions, View, _ticker, intrinsics_warnings
 from hybrid_handeye.calibrate.errors import CalibrationInputError
 from hybrid_handeye.recordings import rosbag
 from hybrid_handeye.recordings.rig import BagRig, CameraSpec, load_bag_rig
@@ -281,6 +281,7 @@ def _dataset(file: Path, log, rig: BagRig, cams, arm: ArmTrack, sel: Selection, 
              for (cam, s), d in sorted(seen.items(), key=lambda kv: (kv[0][1], kv[0][0]))]
     detector = BoardDetector(rig.board, dict(opts.detector_params))
     warnings += detection_warnings(detected, detector, where)
+    warnings += intrinsics_warnings({n: c.spec for n, c in cams.items()}, where)
     not_seen = {c: len(samples) - sum(1 for v in views if v.camera == c) for c in cams}
     refs = {(topics[p.item.topic], index[p.period]): (p.item.topic, p.item.log_time_ns) for p in sel.picks}
     return Dataset(board=rig.board, cameras={n: c.spec for n, c in cams.items()}, views=views, samples=samples,

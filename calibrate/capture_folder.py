@@ -18,6 +18,7 @@ from hybrid_handeye.calibrate.dataset import (
     _consistent,
     _no_board,
     _ticker,
+    intrinsics_warnings,
     refused_warnings,
 )
 from hybrid_handeye.calibrate.errors import CalibrationInputError
@@ -83,6 +84,7 @@ def load_capture_folder(folder: str | Path, options: LoadOptions | None = None, 
             continue
         views.append(View(cam, g, s, A, det.corner_ids, det.corners_px, image_ref=str(f), detector=det.detector))
     views = _consistent(views, rig.cameras, rig.board, warnings)
+    warnings += intrinsics_warnings(rig.cameras, f"rig file {rig_path}")
     if not views:
         firsts = {}
         for cam, _, f in jobs:

@@ -124,6 +124,30 @@ def _check_intrinsics(rig_where: str, cameras: dict[str, CameraSpec]) -> None:
                 "(size [w, h], K 3x3, dist) to the rig file; image-level calibration needs them.")
 
 
+def intrinsics_warnings(cameras: dict[str, CameraSpec], where: str) -> list[str]:
+    """Warnings on intrinsics that look like a simulator's report rather than the images' own: a
+    principal point exactly where Gazebo's camera plugin puts it (CameraIntrinsics.gazebo_centre)
+    turns the solved camera by the angle of one pixel in each axis. One warning per image size."""
+    by_size: dict[tuple, list[str]] = {}
+    for name, cam in cameras.items():
+        if cam.intrinsics is not None and cam.intrinsics.gazebo_centre() is not None:
+            by_size.setdefault(cam.intrinsics.size, []).append(name)
+    out = []
+    for names in by_size.values():
+        intr = cameras[names[0]].intrinsics
+        (cx, cy), (gx, gy) = intr.K[:2, 2], intr.gazebo_centre()
+        turn = max(np.degrees(np.hypot(1 / c.intrinsics.K[0, 0], 1 / c.intrinsics.K[1, 1]))
+                   for c in (cameras[n] for n in names))
+        which = ", ".join(f"'{n}'" for n in names)
+        out.append(f"{where}: camera{'s' * (len(names) > 1)} {which}: the principal point ({cx:g}, {cy:g}) is exactly "
+                   "((width+1)/2, (height+1)/2), what Gazebo's camera plugin reports; the images Gazebo renders are "
+                   f"centred one pixel up and to the left, at ({gx:g}, {gy:g}) in OpenCV's convention, and with the "
+                   f"given point a camera comes out turned by about {turn:.3f} deg. If these images come from Gazebo, "
+                   f"set cx, cy of the intrinsics' K to {gx:g}, {gy:g} in the rig file (for a ROS 2 bag, the rig "
+                   "file's intrinsics replace its camera info).")
+    return out
+
+
 def _no_board(where: str, rig_where, board: BoardSpec, images: list, min_corners: int) -> None:
     """Raise the error for input in which the board was never found, with the likely cause."""
     from hybrid_handeye.calibrate.detect import detect_board, diagnose_board
@@ -240,6 +264,7 @@ def dataset_from_session(meta, samples, source: str = "", options: LoadOptions |
         cache.save()
         warnings += cache.notes
     views = _consistent(got.views, cams, rig.board, warnings)
+    warnings += intrinsics_warnings(cams, f"recording {source}")
     warnings += refused_warnings([w for w, _ in got.refused], [r for _, r in got.refused])
     if not got.table:
         raise NoSamplesError(f"recording {source} holds no samples; record a session with "
