@@ -125,7 +125,8 @@ def main(argv=None) -> int:
     T0 = r.T_tcp_board
     print("\nreprojection RMS px, the board's pose on the tool fitted | ours | the truth")
     print(f"the rig file's principal point | {_fit(ds, r.cameras, T0):.3f} | {_fit(ds, truth, T0):.3f}")
-    print(f"the images' centre (Gazebo's point moved) | {_fit(fixed, r2.cameras, T0):.3f} | {_fit(fixed, truth, T0):.3f}")
+    print(f"the images' centre (Gazebo's point moved) | {_fit(fixed, r2.cameras, T0):.3f} | "
+          f"{_fit(fixed, truth, T0):.3f}")
     _table("the images' centre as the principal point", _errors(r2.cameras, truth), sig2)
     W = _common_offset(r2.cameras, truth, sig2)
     off = np.degrees(tf.log_so3(W[:3, :3]))
