@@ -27,12 +27,17 @@ VARIANTS = {"ours, arm exact": {"robot_error": False}, "ours, errors in variable
 
 
 def measure(folder: Path, n_splits: int) -> dict[str, tuple[float, float]]:
-    from hybrid_handeye.calibrate.bundle import BundleOptions, bundle_adjust
     from hybrid_handeye.calibrate.capture_folder import load_capture_folder
     from hybrid_handeye.calibrate.dataset import LoadOptions
+
+    return measure_dataset(load_capture_folder(folder, LoadOptions(workers=1)), n_splits)
+
+
+def measure_dataset(ds, n_splits: int) -> dict[str, tuple[float, float]]:
+    """Per method, (training, held-out) RMS px over ``n_splits`` random half-splits of ``ds``."""
+    from hybrid_handeye.calibrate.bundle import BundleOptions, bundle_adjust
     from hybrid_handeye.calibrate.validation import Split, predict_held_out, subset
 
-    ds = load_capture_folder(folder, LoadOptions(workers=1))
     cam = ds.camera_names()[0]
     mount = ds.cameras[cam].mount
     pnp = br.pnp_poses(ds)
