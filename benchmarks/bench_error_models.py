@@ -26,6 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_fit_vs_prediction as fvp  # noqa: E402
+import bench_real as br  # noqa: E402
 
 
 def _noise(ds, cam: str):
@@ -35,6 +36,32 @@ def _noise(ds, cam: str):
     eiv = bundle_adjust(ds, BundleOptions(**base, robot_error=True)).noise
     exact = bundle_adjust(ds, BundleOptions(**base, robot_error=False))
     return eiv, exact.cameras[cam], exact.board_poses
+
+
+def neighbour_ratio(ds, cam: str) -> float:
+    """How alike the arm's error is at nearby poses: each view's discrepancy between its reported
+    pose and the pose its image implies (through the arm-exact solve's camera and board; tool
+    frame, mm and 0.1 deg), its semivariance with the view nearest in pose (mm + 10 mm per deg)
+    over the discrepancies' variance. Near 0 for an error that is a smooth function of the pose;
+    for errors independent per sample it is what the twins give (0.5-0.8 on the real sets' poses,
+    below 1 because the solve has fitted part of the errors away)."""
+    from hybrid_handeye import transforms as tf
+    from hybrid_handeye.calibrate.bundle import BundleOptions, bundle_adjust
+
+    r = bundle_adjust(ds, BundleOptions(check_board_scale=False, empirical_sigma=False, check_intrinsics=False,
+                                        robot_error=False))
+    X, pnp = r.cameras[cam], br.pnp_poses(ds)
+    used = [v for i, v in enumerate(ds.views) if v.camera == cam and not r.view_flagged[i] and (cam, v.sample) in pnp]
+    A = [v.T_base_tcp for v in used]
+    D = np.array([np.r_[E[:3, 3] * 1e3, np.degrees(tf.log_so3(E[:3, :3])) * 10] for E in
+                  (tf.inv_T(a) @ r.board_poses[v.group] @ tf.inv_T(pnp[(cam, v.sample)]) @ tf.inv_T(X)
+                   for a, v in zip(A, used))])
+    dist = np.array([[np.linalg.norm(a[:3, 3] - b[:3, 3]) * 1e3
+                      + 10 * np.degrees(np.linalg.norm(tf.log_so3(a[:3, :3].T @ b[:3, :3]))) for b in A] for a in A])
+    np.fill_diagonal(dist, np.inf)
+    near = np.argmin(dist, axis=1)
+    semi = 0.5 * np.mean(np.sum((D - D[near]) ** 2, axis=1))
+    return float(semi / np.mean(np.sum((D - D.mean(0)) ** 2, axis=1)))
 
 
 def twin(ds, cam: str, rng, noise, X: np.ndarray, boards: dict):
@@ -80,11 +107,13 @@ def main(argv=None) -> int:
         cam = ds.camera_names()[0]
         noise, X, boards = _noise(ds, cam)
         real = fvp.measure_dataset(ds, a.splits)
-        sims = [fvp.measure_dataset(twin(ds, cam, np.random.default_rng(k), noise, X, boards), a.splits)
-                for k in range(a.twins)]
+        twins = [twin(ds, cam, np.random.default_rng(k), noise, X, boards) for k in range(a.twins)]
+        sims = [fvp.measure_dataset(t, a.splits) for t in twins]
         print(f"{folder.name}: the noise assumed: corners {noise.pixel_px:.2f} px, arm "
               f"{np.round(noise.robot_translation_mm_tool_xyz, 2).tolist()} mm, "
-              f"{np.round(noise.robot_rotation_deg_tool_xyz, 3).tolist()} deg per tool axis", flush=True)
+              f"{np.round(noise.robot_rotation_deg_tool_xyz, 3).tolist()} deg per tool axis; the arm's error at the "
+              f"nearest pose alike (semivariance / variance): real {neighbour_ratio(ds, cam):.2f}, "
+              f"twins {np.mean([neighbour_ratio(t, cam) for t in twins]):.2f}", flush=True)
         for k in sorted(real, key=lambda k: real[k][1]):
             sim = np.mean([s[k][1] for s in sims])
             print(f"{folder.name} | {k} | {real[k][1]:.3f} | {sim:.3f}", flush=True)
