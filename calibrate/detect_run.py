@@ -23,7 +23,7 @@ from hybrid_handeye.recordings.rig import BoardSpec
 
 # Bump whenever the detection code changes what it returns for an image: a cache written by
 # another detector version then misses.
-DETECTOR_VERSION = 2
+DETECTOR_VERSION = 3
 
 _JOB: tuple | None = None  # (detector, loader, items) of the running detection, inherited by forked workers
 

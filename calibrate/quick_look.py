@@ -4,7 +4,8 @@ A chessboard: the classic ``cv2.findChessboardCorners`` with ``FAST_CHECK`` on a
 side is at most :data:`QUICK_SIDE_PX` (a few ms), then ``findChessboardCornersSB`` on that copy
 with ``NORMALIZE_IMAGE`` (dark views, which ``FAST_CHECK`` passes over) and without it (small
 boards, which the normalisation loses), each a tenth of a full-size call, then SB on a half-size
-copy (a board too small for the first copy). A grid it finds must pass the board check
+copy (a board too small for the first copy), and last the plain classic detector at full size (a
+small board of few squares the copies lose). A grid it finds must pass the board check
 (:func:`calibrate.chessboard.board_check`) or the next step is tried. A ChArUco board: the
 board's markers on the copy, then at full size down to the smallest marker any fallback accepts.
 Where the quick look finds nothing the view does not hold the board (no fallback detector runs);
@@ -56,6 +57,10 @@ def chessboard_roi(gray: np.ndarray, nx: int, ny: int) -> tuple[tuple[int, int, 
         # size can take 20 s on a larger chessboard's many squares)
         half = cv2.resize(gray, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
         steps.append((half, 0.5, lambda im: cv2.findChessboardCornersSB(im, (nx, ny), flags=0)))
+    if scale < 1.0:  # last: the plain classic detector at full size (15 ms at 1920 x 1080 where there is no
+        # board), which finds small boards of few squares the copies lose (7 of 119 views of a 4 x 5-square
+        # board, 27 px squares, in a 4-camera cell)
+        steps.append((gray, 1.0, lambda im: cv2.findChessboardCorners(im, (nx, ny), flags=0)))
     refused = ""
     for img, s, find in steps:
         ok, c = find(img)

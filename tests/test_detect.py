@@ -351,3 +351,27 @@ def test_charuco_fallback_finds_a_distant_board_the_defaults_miss():
     common, a, b = np.intersect1d(det.corner_ids, crop.corner_ids, return_indices=True)
     assert len(common) >= 20
     np.testing.assert_allclose(det.corners_px[a], crop.corners_px[b], atol=0.05)
+
+
+def test_a_small_turned_board_of_few_squares_is_found_at_full_size():
+    """A 4 x 5-square board 5 m away, turned 60 deg (squares ~8 px wide at 1920 x 1080): the quick
+    look's reduced copies lose it, its last step (the classic detector at full size) finds it, and
+    the corners are where the board projects."""
+    from hybrid_handeye.calibrate import quick_look
+    from hybrid_handeye.intrinsics import CameraIntrinsics
+
+    from tests.support.synthetic import render_view
+
+    spec = BoardSpec(type="chessboard", squares=(4, 5), square_length_m=0.05)
+    intr = CameraIntrinsics(size=(1920, 1080), K=np.array([[1371.0, 0, 959.5], [0, 1371.0, 539.5], [0, 0, 1]]),
+                            dist=np.zeros(5))
+    T = tf.make_T(tf.exp_so3(np.radians([0, 60, 0])), [0.2, 0.1, 5.0])
+    img = render_view(spec, T, intr, blur_px=0.7, rng=np.random.default_rng(0))
+    small, _ = quick_look._small(img)
+    assert not cv2.findChessboardCornersSB(small, spec.inner_corners, flags=0)[0]  # lost on the copy
+    assert quick_look.chessboard_roi(img, *spec.inner_corners)[0] is not None
+    det = detect_board(img, spec)
+    assert det is not None and det.count == 12
+    _, P = object_points(spec)
+    px, _ = cv2.projectPoints(P[det.corner_ids], cv2.Rodrigues(T[:3, :3])[0], T[:3, 3], intr.K, intr.dist)
+    assert np.median(np.linalg.norm(px.reshape(-1, 2) - det.corners_px, axis=1)) < 0.3
