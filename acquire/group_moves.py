@@ -10,7 +10,15 @@ from hybrid_handeye import transforms as tf
 from hybrid_handeye.acquire.capture import Capture
 from hybrid_handeye.acquire.live_estimate import group_title, move_line
 from hybrid_handeye.acquire.path_check import PathChecker, arm_model_of, board_capsules, camera_capsule
-from hybrid_handeye.acquire.planner import BoardView, PathStart, Plan, aim_at_board, axis_spread, plan_group
+from hybrid_handeye.acquire.planner import (
+    BoardView,
+    PathStart,
+    Plan,
+    aim_at_board,
+    axis_spread,
+    plan_group,
+    probe_turns,
+)
 
 REPLACEMENT_ROUNDS = 2  # extra planning rounds for poses whose views failed
 
@@ -62,11 +70,23 @@ class GroupMoves:
         W = self.Y_guess[fixed] @ cap.sample.views[fixed].T_cam_board
         start = self._path_start(W)
 
+        ends: dict[bytes, np.ndarray] = {}  # the joints each passing aim ends at, for its room
+
         def admissible(T: np.ndarray) -> str | None:
             why = self._admissible(T)
-            return why if why or start is None else start.checker.check(start.joints, T, start.T_base_tcp).reason
+            if why or start is None:
+                return why
+            v = start.checker.check(start.joints, T, start.T_base_tcp)
+            if v.ok:
+                ends[T.tobytes()] = v.q_end
+            return v.reason
 
-        best = aim_at_board(W, self.rig.board, self.X_guess[wrist], cap.sample.T_base_tcp, K, width, admissible)
+        def room(T: np.ndarray, pivot: np.ndarray) -> float:
+            probes = probe_turns(T, self.X_guess[wrist], pivot, self.plan_settings.min_angle_deg)
+            return float(np.mean([start.checker.check(ends[T.tobytes()], P, T).ok for P in probes]))
+
+        best = aim_at_board(W, self.rig.board, self.X_guess[wrist], cap.sample.T_base_tcp, K, width, admissible,
+                            room=None if start is None else room)
         if best is None:
             self.event("note", group, "cannot turn the wrist camera to the board inside the motion envelope")
             return False
@@ -124,6 +144,8 @@ class GroupMoves:
             need = self.group_moves - got
             if need <= 0 or self.target_reached:
                 break
+            if round_ and returns_home:  # the replacements are turns from the home pose: planned from there
+                self._move(T_home, gid)
             targets, returns_home = self._targets(gid, T_home, home, need, round_)
             if round_:
                 self.progress(f"  planning {need} replacement poses")

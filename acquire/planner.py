@@ -10,10 +10,12 @@ non-parallel) are spread over a hemisphere of directions around the view, altern
 A pose the envelope or the robot refuses is tried again with a smaller angle, the other sign,
 and then a fresh axis; a plan that cannot find enough poses says so in ``notes``. Given a path
 checker (:mod:`acquire.path_check`) and the joints the arm is at, every move of the plan, in the
-order it is visited and back to the home pose, is then checked along its whole path; a move the
-checker refuses is replaced by one with the same information (the same axis or one within
-:data:`NEARBY_AXIS_DEG` of it, an angle in the plan's range) whose path passes, never sent; what
-was refused and why is in ``rejected``.
+order it is visited, and from its end back to the home pose, is then checked along its whole
+path; a move the checker refuses is replaced by one with the same information (the same axis or
+one within :data:`NEARBY_AXIS_DEG` of it, an angle in the plan's range) whose path passes, or
+visited after the others when its own path passes from there, or (none passing) by one of
+:data:`PATH_SPARES` fresh turns; never sent; what was refused and why is in ``rejected``. The
+wrist camera is aimed at a board (:func:`aim_at_board`) from a pose that leaves such turns room.
 
 Rig file section ``plan:`` (all optional)::
 
@@ -212,8 +214,9 @@ def plan_group(T_home: np.ndarray, T_tcp_cam: np.ndarray, view: BoardView, setti
     axes_cam = np.vstack([spread_axes(n, rng), spread_axes(3 * n, rng)])
     plan = Plan(targets=[], axes_base=[], angles_deg=[], pivot_base=pivot)
     reasons: dict[str, int] = {}
+    want = n + (PATH_SPARES if path is not None else 0)  # spares for moves the path check drops
     for k, a_cam in enumerate(axes_cam):
-        if len(plan.targets) >= n:
+        if len(plan.targets) >= want:
             break
         axis = R_cam @ a_cam
         sign = 1.0 if k % 2 == 0 else -1.0
@@ -238,12 +241,15 @@ def plan_group(T_home: np.ndarray, T_tcp_cam: np.ndarray, view: BoardView, setti
         worst = sorted(reasons.items(), key=lambda kv: -kv[1])[:3]
         plan.notes.append(f"found {len(plan.targets)} of {n} poses; refused candidates: "
                           + "; ".join(f"{r} (x{c})" for r, c in worst))
+    spares = list(zip(plan.targets[n:], plan.axes_base[n:], plan.angles_deg[n:]))
+    del plan.targets[n:], plan.axes_base[n:], plan.angles_deg[n:]
     _order_by_travel(plan, T_home)
     if path is not None:
-        _check_paths(plan, T_home, path, check, settings, rng)
+        _check_paths(plan, T_home, path, check, settings, rng, spares)
     return plan
 
 
+PATH_SPARES = 3  # fresh turns planned beside a group's moves, for those no path and no replacement is found for
 NEARBY_AXIS_DEG = (10.0, 20.0)  # how far a replacement's axis may turn from the refused move's
 NEARBY_TRIES = 6  # directions tried at each of those angles
 
@@ -272,54 +278,93 @@ def _replacements(axis: np.ndarray, angle_deg: float, settings: PlanSettings, rn
 
 
 def _check_paths(plan: Plan, T_home: np.ndarray, path: PathStart, check: Callable[[np.ndarray], str | None],
-                 settings: PlanSettings, rng: np.random.Generator) -> None:
-    """Walk the plan from ``path``'s start, each move checked along its path (the last also on
-    its way back home); a refused move is replaced (:func:`_replacements`) or dropped."""
-    checker = path.checker
-    T_here, q_here = np.asarray(path.T_base_tcp, float), np.asarray(path.joints, float)
+                 settings: PlanSettings, rng: np.random.Generator, spares: list | None = None) -> None:
+    """Walk the plan from ``path``'s start, each move checked along its path and on its way back
+    home from its end (any move may end the group: dropped or deferred moves after it). A refused
+    move is replaced (:func:`_replacements`); one with no passing replacement from where it comes
+    is deferred: tried again, itself first, after the others (from another pose its path may
+    pass: the same information, visited later); dropped only when it fails there too, and then a
+    spare (``spares``: fresh turns of the plan's kind, ``(T, axis, angle)``) whose path passes
+    takes its place."""
+    checker, spares = path.checker, list(spares or [])
+    here = [np.asarray(path.T_base_tcp, float), np.asarray(path.joints, float)]
     kept: list[tuple[np.ndarray, np.ndarray, float, np.ndarray]] = []
-    total = len(plan.targets)
-    for k, (T, axis, ang) in enumerate(zip(plan.targets, plan.axes_base, plan.angles_deg)):
-        last = k == total - 1
+    moves = list(zip(plan.targets, plan.axes_base, plan.angles_deg))
+    total, deferred = len(moves), []
 
-        def leg(T_to, q_from=q_here, T_from=T_here, last=last):
-            v = checker.check(q_from, T_to, T_from)
-            if v.ok and last:
-                back = checker.check(v.q_end, T_home, T_to)
-                if not back.ok:
-                    return None, f"on the way back to the home pose: {back.reason}"
-            return v.q_end, v.reason
+    def leg(T_to):
+        v = checker.check(here[1], T_to, here[0])
+        if v.ok:
+            back = checker.check(v.q_end, T_home, T_to)
+            if not back.ok:
+                return None, f"on the way back to the home pose: {back.reason}"
+        return v.q_end, v.reason
 
-        q_end, why = leg(T)
-        if why is None:
+    def visit(k, T, axis, ang, why=None):
+        """Keep move ``k`` (or a replacement) when a path passes from here; else why not (``why``:
+        why it was refused the first time)."""
+        q_end, why_now = leg(T)
+        if why_now is None:
             kept.append((T, axis, ang, q_end))
-        else:
-            found = None
-            for ax2, ang2 in _replacements(axis, ang, settings, rng):
-                T2 = rotate_about_point(T_home, ax2, np.radians(ang2), plan.pivot_base)
-                if check(T2) is not None:
-                    continue
-                q2, why2 = leg(T2)
-                if why2 is None:
-                    found = (T2, ax2, ang2, q2)
-                    break
-            label = f"move {k + 1} (turn {ang:+.1f} deg)"
-            if found is None:
-                plan.rejected.append(f"{label}: {why}; no replacement passes, dropped")
+            return None
+        why = why or why_now
+        for ax2, ang2 in _replacements(axis, ang, settings, rng):
+            T2 = rotate_about_point(T_home, ax2, np.radians(ang2), plan.pivot_base)
+            if check(T2) is not None:
                 continue
-            dev = float(np.degrees(np.arccos(np.clip(np.dot(found[1], axis), -1.0, 1.0))))
-            plan.rejected.append(f"{label}: {why}; replaced by a turn of {found[2]:+.1f} deg about an axis "
-                                 f"{dev:.0f} deg from its own")
-            kept.append(found)
+            q2, why2 = leg(T2)
+            if why2 is None:
+                dev = float(np.degrees(np.arccos(np.clip(np.dot(ax2, axis), -1.0, 1.0))))
+                plan.rejected.append(f"move {k + 1} (turn {ang:+.1f} deg): {why}; replaced by a turn of "
+                                     f"{ang2:+.1f} deg about an axis {dev:.0f} deg from its own")
+                kept.append((T2, ax2, ang2, q2))
+                return None
+        return why
+
+    def moved_on():
         if kept:
-            T_here, q_here = kept[-1][0], kept[-1][3]
-    plan.returns_home = checker.check(q_here, T_home, T_here).ok
+            here[0], here[1] = kept[-1][0], kept[-1][3]
+
+    for k, (T, axis, ang) in enumerate(moves):
+        why = visit(k, T, axis, ang)
+        if why is not None:
+            deferred.append((k, T, axis, ang, why))
+        moved_on()
+    for k, T, axis, ang, why in deferred:
+        label = f"move {k + 1} (turn {ang:+.1f} deg)"
+        n_before = len(plan.rejected)
+        again = visit(k, T, axis, ang, why)
+        if again is None and len(plan.rejected) == n_before:
+            plan.rejected.append(f"{label}: {why}; visited after the others instead, where its path passes")
+        moved_on()
+        if again is None:
+            continue
+        spare = _first_passing(spares, leg)
+        if spare is None:
+            plan.rejected.append(f"{label}: {why}; no replacement passes, dropped")
+            continue
+        plan.rejected.append(f"{label}: {why}; no replacement passes, a spare turn of {spare[2]:+.1f} deg about "
+                             "a fresh axis planned instead")
+        kept.append(spare)
+        moved_on()
+    plan.returns_home = checker.check(here[1], T_home, here[0]).ok
     plan.targets = [x[0] for x in kept]
     plan.axes_base = [x[1] for x in kept]
     plan.angles_deg = [float(x[2]) for x in kept]
     plan.joints = [x[3] for x in kept]
     if len(kept) < total:
         plan.notes.append(f"the path check dropped {total - len(kept)} of {total} moves (no replacement passes)")
+
+
+def _first_passing(spares: list, leg: Callable) -> tuple | None:
+    """The first of ``spares`` ``(T, axis, angle)`` (taken off the list) whose ``leg(T)`` passes,
+    with the joints it ends at; None when none does."""
+    while spares:
+        T, axis, ang = spares.pop(0)
+        q_end, why = leg(T)
+        if why is None:
+            return T, axis, ang, q_end
+    return None
 
 
 def _order_by_travel(plan: Plan, T_home: np.ndarray) -> None:
@@ -366,13 +411,37 @@ def look_rotation(z_axis: np.ndarray, roll: float) -> np.ndarray:
     return R @ tf.exp_so3(np.array([0.0, 0.0, roll]))
 
 
+AIM_ROOM = 0.75  # an aimed pose from which this share of probe turns pass leaves the group room
+AIM_NEARER = 0.85  # the camera may also come this much nearer the board (it then spans ~65% of the image)
+AIM_PROBES = 8  # probe turns of plan.min_angle_deg about the board centre, axes spread around the view
+
+
+def probe_turns(T_base_tcp: np.ndarray, T_tcp_cam: np.ndarray, pivot: np.ndarray, angle_deg: float,
+                n: int = AIM_PROBES) -> list[np.ndarray]:
+    """``n`` turns of ``angle_deg`` about ``pivot`` from ``T_base_tcp``, of alternating sign, about
+    axes spread over the hemisphere around the wrist camera's view (a fixed lattice): the kind
+    of moves a group makes from there (:func:`plan_group`)."""
+    R_cam = (T_base_tcp @ T_tcp_cam)[:3, :3]
+    axes = spread_axes(n, np.random.default_rng(0))
+    return [rotate_about_point(T_base_tcp, R_cam @ a, np.radians(angle_deg if k % 2 == 0 else -angle_deg), pivot)
+            for k, a in enumerate(axes)]
+
+
 def aim_at_board(T_base_board: np.ndarray, board, T_tcp_cam: np.ndarray, T_base_tcp: np.ndarray, K: np.ndarray,
-                 width: float, check: Callable[[np.ndarray], str | None]) -> np.ndarray | None:
+                 width: float, check: Callable[[np.ndarray], str | None],
+                 room: Callable[[np.ndarray, np.ndarray], float] | None = None) -> np.ndarray | None:
     """A TCP pose from which the wrist camera (``T_tcp_cam``, intrinsics ``K``, image ``width``)
     faces the board (a :class:`BoardSpec` at ``T_base_board``, e.g. as a fixed camera sees it) from
     the distance at which it spans about 55% of the image: the line of sight between the board
     normal and the line from the camera now, the roll and blend turning least from
-    ``T_base_tcp``. None when ``check`` (the reason a pose is refused, or None) refuses them all."""
+    ``T_base_tcp``. None when ``check`` (the reason a pose is refused, or None) refuses them all.
+
+    ``room(T, pivot)``: the share (0..1) of the group's kind of turns about ``pivot`` (the board
+    centre) whose paths pass from ``T`` (:func:`probe_turns`). The group's moves are such turns,
+    so an aim at the edge of the arm's reach (the elbow nearly straight, where most turns stretch
+    it through its singularity margin) leaves its plan few moves: the candidates are then taken
+    in order of turn from ``T_base_tcp``, also from :data:`AIM_NEARER` of the distance, the first
+    with :data:`AIM_ROOM` chosen, else the one with the most room."""
     W = T_base_board
     size = board.size_m
     centre = tf.transform_points(W, board.centre()[None])[0]
@@ -381,18 +450,25 @@ def aim_at_board(T_base_board: np.ndarray, board, T_tcp_cam: np.ndarray, T_base_
     to_board = centre - cam_now
     to_board /= np.linalg.norm(to_board)
     d = float(np.clip(K[0, 0] * (size[0] + board.square_length_m) / (0.55 * width), 0.15, 1.5))
-    best, best_cost = None, np.inf
-    for frac in (0.0, 0.35, 0.7):
-        sight = (1 - frac) * normal + frac * to_board
-        if np.dot(sight, normal) <= 0.3:
-            continue
-        sight /= np.linalg.norm(sight)
-        for roll in np.linspace(0, 2 * np.pi, 24, endpoint=False):
-            T_cam = tf.make_T(look_rotation(sight, roll), centre - d * sight)
-            T = T_cam @ tf.inv_T(T_tcp_cam)
-            if check(T) is not None:
+    best, most = None, -1.0
+    for nearer in (1.0, AIM_NEARER) if room is not None else (1.0,):
+        passing: list[tuple[float, np.ndarray]] = []
+        for frac in (0.0, 0.35, 0.7):
+            sight = (1 - frac) * normal + frac * to_board
+            if np.dot(sight, normal) <= 0.3:
                 continue
-            cost = float(tf.rotation_angle(T[:3, :3] @ T_base_tcp[:3, :3].T)) + frac
-            if cost < best_cost:
-                best, best_cost = T, cost
+            sight /= np.linalg.norm(sight)
+            for roll in np.linspace(0, 2 * np.pi, 24, endpoint=False):
+                T = tf.make_T(look_rotation(sight, roll), centre - nearer * d * sight) @ tf.inv_T(T_tcp_cam)
+                if check(T) is None:
+                    passing.append((float(tf.rotation_angle(T[:3, :3] @ T_base_tcp[:3, :3].T)) + frac, T))
+        passing.sort(key=lambda c: c[0])
+        if room is None:
+            return passing[0][1] if passing else None
+        for _, T in passing:  # the nearer distance only when no candidate at the first has room
+            r = room(T, centre)
+            if r >= AIM_ROOM:
+                return T
+            if r > most:
+                best, most = T, r
     return best

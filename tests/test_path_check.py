@@ -232,3 +232,42 @@ def test_the_limiter_refuses_what_the_path_check_refuses_and_sends_nothing():
     fine[4] = 0.4
     limiter.move_to(kin.fk(fine))
     assert len(arm.sent) == 1
+
+
+def test_the_far_side_layouts_plan_is_complete_at_every_board_pose(tmp_path):
+    """Issue 19's far side (tests/support/layouts.py): the board faces away from the arm, which
+    reaches past it to see it. Each of the 5 board poses the simulated operator places is aimed at
+    and planned as the session does (no group move made, no capture beyond the home views): every
+    plan has its 10 moves, all passing along their paths and back home, none dropped, so no board
+    pose is repeated. Before, the wrist camera was aimed from the edge of the arm's reach (the
+    elbow 11 deg from straight) at board poses 4 and 5, where most turns about the board stretch
+    the elbow through its margin, and 2-4 moves of each plan had no passing replacement."""
+    from hybrid_handeye.acquire.session import Session
+    from hybrid_handeye.recordings.rig import parse_rig
+
+    from tests.support.layouts import emulated_rig, simulated
+
+    plans = []
+
+    class PlanOnly(Session):
+        def _auto_group(self, gid, pos, T_home, home):
+            plan = self._plan(gid, T_home, home, self.n_moves, 0)
+            st = self._state()
+            plans.append((plan, st.T_base_tcp, st.joints))
+            return len(plan.targets)
+
+    lines: list[str] = []
+    session = PlanOnly(parse_rig(simulated(emulated_rig("far-side"))), tmp_path / "far.mcap", progress=lines.append)
+    summary = session.run()
+    assert summary.groups_completed == 5 and len(plans) == 5, lines  # no board pose repeated
+    assert sum("turning the wrist camera to the board" in line for line in lines) >= 2  # the aim was exercised
+    for plan, T_here, q_here in plans:
+        T_home = T_here
+        assert len(plan.targets) == 10 and plan.returns_home, (plan.rejected, plan.notes)
+        assert not [r for r in plan.rejected if r.endswith("dropped")], plan.rejected
+        for T in plan.targets:  # the strict check, along the path and from each end back home
+            v = session.paths.check(q_here, T, T_here)
+            assert v.ok, v.reason
+            assert session.paths.check(v.q_end, T_home, T).ok
+            assert v.min_elbow_sin >= 0.1 and v.peak_joint_speed_rad_s <= 0.5 * np.pi
+            q_here, T_here = v.q_end, T
