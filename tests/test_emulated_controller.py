@@ -15,6 +15,7 @@ from hybrid_handeye import transforms as tf
 from hybrid_handeye.drivers.errors import DriverError
 from hybrid_handeye.drivers.sim import faults
 from hybrid_handeye.drivers.sim.controller import protocol as wire
+from hybrid_handeye.drivers.sim.controller.modes import STEP_S
 from hybrid_handeye.drivers.sim.controller.program import DONE, READY, ControlProgram
 from hybrid_handeye.drivers.sim.controller.script import ControlScript, recognise
 from hybrid_handeye.drivers.sim.controller.server import RTDEServer
@@ -123,19 +124,48 @@ def test_stop_script_faults_power_and_dashboard(cell):
     c.reuploadScript()
     assert _wait(lambda: "refused: robot mode POWER_OFF" in sp.command("program"))
     assert not c.isProgramRunning()
-    # power on and brake release pass through the modes a UR passes, each for a while
-    seen = set()
+    # power on and brake release pass through the modes a UR passes, each for a while: the
+    # controller's own mode history (a stream sample may miss the 25 ms POWER_ON of this delay
+    # scale on a loaded machine), the dashboard's answer at once, and the stream showing them in order
+    seen = []
     replies = dashboard_query(host, ["power on", "robotmode", "brake release"])
     assert replies["power on"] == "Powering on" and replies["brake release"] == "Brake releasing"
     assert replies["robotmode"] == "Robotmode: POWER_ON"
-    assert _wait(lambda: seen.add(r.getRobotMode()) or r.getRobotMode() == faults.ROBOT_MODE_RUNNING)
-    assert {4, 2, 6} <= seen  # POWER_ON, BOOTING, BACKDRIVE (no rest in IDLE: the release was queued)
+    assert _wait(lambda: seen.append(r.getRobotMode()) or r.getRobotMode() == faults.ROBOT_MODE_RUNNING)
+    history = [(float(t), int(m)) for t, m in (w.split(":") for w in sp.command("modes").split()[1:])]
+    off = max(i for i, (_, m) in enumerate(history) if m == faults.ROBOT_MODE_POWER_OFF)
+    passed = history[off:]
+    # POWER_OFF, POWER_ON, BOOTING, BACKDRIVE, RUNNING; no rest in IDLE when the release came while
+    # booting (queued), a rest there when the loaded dashboard carried it out after the boot
+    order = [3, 4, 2, 5, 6, 7]
+    assert [m for _, m in passed] in ([3, 4, 2, 6, 7], order), history
+    for (t0, mode), (t1, _) in zip(passed, passed[1:]):  # each passing mode for its time (delay scale)
+        if mode in STEP_S:
+            assert t1 - t0 == pytest.approx(STEP_S[mode] * sp.delay_scale, rel=1e-6), (mode, passed)
+    assert passed[-1][0] - passed[1][0] >= 5.0 * sp.delay_scale * (1 - 1e-6)  # a UR's 5 s, at the tests' pace
+    shown = [m for i, m in enumerate(seen) if i == 0 or m != seen[i - 1]]
+    assert shown[-1] == faults.ROBOT_MODE_RUNNING
+    assert [order.index(m) for m in shown] == sorted(order.index(m) for m in shown), seen  # never back
     assert c.reuploadScript() and _wait(c.isProgramRunning)
     assert dashboard_query(host, ["running", "is in remote control"]) == {
         "running": "Program running: true", "is in remote control": "true"}
     sp.command("script_stop")  # as from the pendant
     assert _wait(lambda: not c.isProgramRunning())
     assert c.reuploadScript() and _wait(c.isProgramRunning)
+
+
+def test_the_mode_history_keeps_every_passing_mode_however_briefly():
+    from hybrid_handeye.drivers.sim.controller.modes import RobotModes
+
+    modes = RobotModes(faults.ROBOT_MODE_POWER_OFF, delay_scale=0.002)  # 1-6 ms a mode
+    modes.power_on()
+    modes.brake_release()
+    time.sleep(0.05)  # nobody reads the mode meanwhile
+    history = modes.history()
+    assert [m for _, m in history] == [3, 4, 2, 6, 7]
+    assert [round((b - a) / 0.002, 6) for (a, _), (b, _) in zip(history[1:], history[2:])] == [0.5, 3.0, 1.5]
+    modes.set(faults.ROBOT_MODE_POWER_OFF)
+    assert modes.history()[-1][1] == 3 and modes.mode == 3
 
 
 def test_a_program_other_than_ur_rtdes_script_is_refused(cell):

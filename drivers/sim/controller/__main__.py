@@ -89,6 +89,8 @@ def _control(server: RTDEServer, line: str) -> str:
             return "error: after N COMMAND... needs a robot source (--sim / --rig), a count and a command"
         armed = server.arm(int(args[0]), " ".join(args[1:]), AFTER_UNDER_WAY_S)  # that move will stand still
         threading.Thread(target=_after, args=(server, robot, armed), daemon=True).start()
+    elif cmd == "modes":  # the robot modes the arm has been in: "since_s:mode" (monotonic s), oldest first
+        return "ok " + " ".join(f"{t:.4f}:{m}" for t, m in server.modes.history())
     elif cmd == "stats":
         return (f"ok sent={server.packages_sent} frequency={server.requested_frequency} "
                 f"outputs={len(server.requested_outputs)}")
@@ -256,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
           f"loopback UR controller on {args.host}:{args.port} (dashboard {server.dashboard_port}); "
           "commands: pause, resume, drop, fault [protective_stop|emergency_stop|recovery], clear, "
           "power off|on|release, slider F, refuse N, hold REGISTER, script_stop, program, "
-          "pose x y z rx ry rz, q q1..q6, move x y z rx ry rz [v a] (--sim), targets, after N COMMAND, stats, "
+          "pose x y z rx ry rz, q q1..q6, move x y z rx ry rz [v a] (--sim), targets, after N COMMAND, modes, stats, "
           "quit", flush=True)
     _serve_stdin(server, args.duration)
     if args.stdin_control:

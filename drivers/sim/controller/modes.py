@@ -20,6 +20,7 @@ from hybrid_handeye.drivers.ur_safety import (
 # how long the arm stays in each passing mode (s at delay_scale 1): a UR takes seconds to power its
 # joints and boot them, and about a second to release its brakes
 STEP_S = {ROBOT_MODE_POWER_ON: 0.5, ROBOT_MODE_BOOTING: 3.0, ROBOT_MODE_BACKDRIVE: 1.5}
+HISTORY = 64  # modes kept in the history
 
 
 class RobotModes:
@@ -30,15 +31,28 @@ class RobotModes:
         self.delay_scale = float(delay_scale)
         self._mode = mode
         self._steps: list[tuple[float, int]] = []  # (monotonic time, mode from then on)
+        self._passed: list[tuple[float, int]] = [(time.monotonic(), mode)]  # (since, mode), the latest last
         self._lock = threading.Lock()
 
     @property
     def mode(self) -> int:
         with self._lock:
-            now = time.monotonic()
-            while self._steps and self._steps[0][0] <= now:
-                self._mode = self._steps.pop(0)[1]
+            self._advance()
             return self._mode
+
+    def _advance(self) -> None:
+        now = time.monotonic()
+        while self._steps and self._steps[0][0] <= now:
+            t, self._mode = self._steps.pop(0)
+            self._passed.append((t, self._mode))
+        del self._passed[:-HISTORY]
+
+    def history(self) -> list[tuple[float, int]]:
+        """The modes the arm has been in, each with the monotonic time it began (the last
+        :data:`HISTORY`), whatever a client happened to sample of them."""
+        with self._lock:
+            self._advance()
+            return list(self._passed)
 
     @property
     def settled(self) -> int:
@@ -48,7 +62,9 @@ class RobotModes:
 
     def set(self, mode: int) -> None:
         with self._lock:
+            self._advance()
             self._mode, self._steps = mode, []
+            self._passed.append((time.monotonic(), mode))
 
     def _plan(self, modes: list[int], final: int) -> None:
         """From the end of the steps already planned (or now): each mode of ``modes`` for its
