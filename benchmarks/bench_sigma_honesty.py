@@ -102,6 +102,7 @@ def summarise(runs: list[dict]) -> None:
             print(f"{name:<7} {part:<12} {' '.join(f'{x:.2f}' for x in ratios):<52} "
                   f"{obs[1]:>6.2f} / {np.mean(honest[1]):.2f}  {obs[2]:>6.2f} / {np.mean(honest[2]):.3f} "
                   f"{np.mean(d2):>8.2f} {np.mean(d2 > CHI2_3[1]):>8.2f} {np.mean(d2 > CHI2_3[2]):>8.2f}")
+            print(f"{'':<20}d2 per seed: {' '.join(f'{x:.1f}' for x in d2)}")
     for name in runs[0]["live"]:
         for i, part in enumerate(("translation", "rotation")):
             ratios = np.array([r["live"][name][i] for r in runs if name in r["live"]])
