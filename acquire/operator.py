@@ -102,14 +102,19 @@ class WatchingOperator(PromptOperator):
                            "Enter instead (session.watch_board: false in the rig file), then --resume.")
 
 
-def place_board(operator, group: int, n_groups: int, hint: str, suggestion: np.ndarray | None = None) -> None:
+def place_board(operator, group: int, n_groups: int, hint: str, suggestion: np.ndarray | None = None,
+                attempt: int = 0) -> None:
     """Ask ``operator`` to place the board for ``group``, with ``n_groups`` and ``hint`` where its
-    ``place_board`` takes them (the simulated operator takes the group only, and ``suggestion``, the
-    suggested T_base_board (acquire/placement.py), which it follows where its constraints allow)."""
+    ``place_board`` takes them (the simulated operator takes the group only, ``suggestion``, the
+    suggested T_base_board (acquire/placement.py), which it follows where its constraints allow,
+    and ``attempt``, the how-many-th placement of this group: after the first it moves the board)."""
     params = inspect.signature(operator.place_board).parameters
     if "hint" in params or any(p.kind == p.VAR_KEYWORD for p in params.values()):
         operator.place_board(group, n_groups, hint=hint)
-    elif "suggestion" in params and suggestion is not None:
-        operator.place_board(group, suggestion=suggestion)
-    else:
-        operator.place_board(group)
+        return
+    kw = {}
+    if "suggestion" in params and suggestion is not None:
+        kw["suggestion"] = suggestion
+    if "attempt" in params and attempt:
+        kw["attempt"] = attempt
+    operator.place_board(group, **kw)

@@ -344,7 +344,7 @@ class Session(GroupMoves):
         hint, suggested = "", self._suggest(group)
         for attempt in range(PLACEMENT_ATTEMPTS):
             place_board(self.operator, group, self.n_groups, "; ".join(h for h in (suggested[1], hint) if h),
-                        suggested[0])
+                        suggested[0], attempt)
             cap = self.capture(group, -1)
             if not cap.complete and self.mode == "auto" and self.allowed and not self.dry_run \
                     and self._aim(group, cap):

@@ -109,3 +109,41 @@ def test_a_session_completes_on_the_far_1080p_cell(tmp_path):
     s = run_session(parse_rig(raw), tmp_path / "far1080.mcap", progress=lambda line: None)
     assert s.groups_completed == 2 and s.accepted["fixed"] >= 8 and s.accepted["wrist"] >= 8
     assert s.events.get("skip", 0) == 0  # no move refused by the robot or the gate
+
+
+def test_a_placement_asked_again_goes_elsewhere_and_stays_there():
+    """The same group gives the same board pose (a resumed or repeated call); a higher attempt (the
+    session saw the last placement badly) moves the board to another pose meeting the same
+    constraints, and that one is kept for that attempt."""
+    d = build_rig_drivers(_rig(FAR_SIDE))
+    w, op = d.world, d.operator
+    first = op.place_board(1)
+    assert np.array_equal(op.place_board(1), first)
+    again = op.place_board(1, attempt=1)
+    assert np.linalg.norm(again[:3, 3] - first[:3, 3]) > 1e-3 or not np.allclose(again[:3, :3], first[:3, :3])
+    assert w.sees_whole_board("fixed", margin_frac=0.03, max_angle_deg=50.0, T_base_board=again)
+    assert np.array_equal(w.T_base_board, again)
+    assert np.array_equal(op.place_board(1, attempt=1), again)
+
+
+def test_a_session_whose_first_placement_the_wrist_camera_cannot_be_turned_to_places_again(tmp_path):
+    """Issue 19's example rig with arm seed 100: the operator's first board pose for one group is
+    one the wrist camera cannot be turned to inside the rig's motion envelope. The session asks
+    for another placement, the operator puts the board elsewhere, and the session completes
+    (before, the operator put it back in the same place three times and the session stopped)."""
+    from hybrid_handeye.acquire.session import run_session
+    from hybrid_handeye.recordings.reader import open_recording
+    from hybrid_handeye.recordings.rig import parse_rig
+
+    from tests.support.layouts import emulated_rig, simulated
+
+    raw = simulated(emulated_rig("example"))
+    raw["robot"]["sim"] = {**raw["robot"]["sim"], "seed": 100}
+    raw["cameras"] = {k: {**v, "sim": {**(v.get("sim") or {}), "seed": 10000 + i}}
+                      for i, (k, v) in enumerate(raw["cameras"].items())}
+    out = tmp_path / "s100.mcap"
+    s = run_session(parse_rig(raw), out, progress=lambda line: None)
+    assert s.groups_completed == 5
+    with open_recording(out) as rec:
+        retries = [e for e in rec.events() if e.kind == "retry" and "placement" in e.message]
+    assert retries, "the seed no longer needs a second placement: pick another that does"

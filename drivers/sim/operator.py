@@ -13,7 +13,8 @@
   ChArUco (or chessboard) detector, at least :data:`DETECTED_SHARE` of the corners found;
 - its orientation differs from the previous groups' as much as the candidates allow.
 
-The same group index returns the same pose (placing is idempotent per group). Candidates are
+The same group index returns the same pose (placing is idempotent per group) until the session
+asks again with a higher ``attempt``: then the board goes elsewhere. Candidates are
 drawn first as for the example cell (about 45% of a fixed camera's image, facing between it and
 the wrist camera at the start pose), then, for any other layout, anywhere along a fixed
 camera's view (cycling through the fixed cameras by group) where the arm reaches, facing
@@ -83,14 +84,21 @@ class SimOperator:
         self.settings = settings
         self.rng = np.random.default_rng(settings.seed)
         self.placements: dict[int, np.ndarray] = {}
+        self._attempts: dict[int, int] = {}  # group -> the last placement attempt asked for
         self._board_detector = None  # OpenCV's, built on first use
 
     # ------------------------------------------------------------------ board
-    def place_board(self, group_index: int, suggestion: np.ndarray | None = None) -> np.ndarray:
+    def place_board(self, group_index: int, suggestion: np.ndarray | None = None, attempt: int = 0) -> np.ndarray:
         """Move the board for group ``group_index``; returns T_base_board (also set in the world).
         ``suggestion``: a T_base_board the session suggests, followed when it meets the operator's
-        constraints (the fixed cameras see it whole, the wrist camera can face it), else ignored."""
+        constraints (the fixed cameras see it whole, the wrist camera can face it), else ignored.
+        ``attempt`` > 0: the session did not see the last placement well (the wrist camera could not
+        be turned to it, say), so the board goes somewhere else, as a person would put it."""
         g = int(group_index)
+        if attempt > self._attempts.get(g, 0):
+            self._attempts[g] = attempt
+            self.placements.pop(g, None)
+            suggestion = None  # the suggestion was the pose just refused
         if g not in self.placements and suggestion is not None:
             T = np.asarray(suggestion, dtype=float)
             if self._fixed_problem(T) is None and self._wrist_problem(T, first=False) is None:
