@@ -23,7 +23,10 @@ error against what the 1-sigma predicts (target ratio 0.5-2). The
 summary rows give the same over all seeds (ratios: geometric mean; errors: RMS over seeds).
 
     .venv/bin/python benchmarks/bench_planner.py [--seeds 0 1] [--layouts example high side]
-                     [--groups 5] [--moves 10] [--candidates 40]
+                     [--groups 5] [--moves 10] [--candidates 40] [--info-plan KEY=VALUE ...]
+
+``--info-plan`` sets plan keys of the information run only (``suggest_board=true``, ``min_gain=0.02``,
+``max_angle_deg=40``): the levers of issue 23 measured against the same geometric runs.
 """
 
 from __future__ import annotations
@@ -55,11 +58,14 @@ def _look(eye, target, up=(0.0, 0.0, 1.0)) -> list:
     return look_at(np.asarray(eye, float), np.asarray(target, float), up).tolist()
 
 
-def layout(name: str, seed: int, strategy: str, groups: int, moves: int, candidates: int) -> dict:
+def layout(name: str, seed: int, strategy: str, groups: int, moves: int, candidates: int,
+           info_plan: dict | None = None) -> dict:
     raw = yaml.safe_load((ROOT / "examples" / "sim_rig.yaml").read_text())
     raw["robot"]["sim"].update(clock="virtual", seed=int(seed))
     raw["plan"] = dict(raw.get("plan") or {}, groups=groups, moves_per_group=moves, strategy=strategy,
                        candidates=candidates, seed=int(seed), validation_moves=3 if strategy == "information" else 0)
+    if strategy == "information":
+        raw["plan"].update(info_plan or {})
     target = [-0.38, -0.10, 0.05]  # where the example's fixed camera looks (the work area)
     if name == "high":
         raw["cameras"]["fixed"]["true_pose"] = _look([-0.45, 0.55, 0.85], target)
@@ -90,14 +96,16 @@ class Recorder(SessionObserver):
         self.rows.append((s_mm, s_deg, e_mm, e_deg))
 
 
-def run(raw: dict, tmp: Path) -> tuple[np.ndarray, float, object]:
+def run(raw: dict, tmp: Path, keep: Path | None = None) -> tuple[np.ndarray, float, object]:
     rig = parse_rig(copy.deepcopy(raw))
     truth = {n: np.asarray(c.true_pose, float) for n, c in rig.cameras.items()}
     rec = Recorder(truth)
-    out = tmp / f"run{time.monotonic_ns()}.mcap"
+    out = tmp / f"run{time.monotonic_ns()}.mcap" if keep is None else keep
+    out.unlink(missing_ok=True)
     t0 = time.perf_counter()
     summary = run_session(rig, out, progress=lambda line: None, observer=rec)
-    out.unlink(missing_ok=True)
+    if keep is None:
+        out.unlink(missing_ok=True)
     return np.array(rec.rows), time.perf_counter() - t0, summary.validation
 
 
@@ -113,8 +121,13 @@ def main() -> None:
     ap.add_argument("--groups", type=int, default=5)
     ap.add_argument("--moves", type=int, default=10)
     ap.add_argument("--candidates", type=int, default=40)
+    ap.add_argument("--info-plan", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="plan settings of the information run only (e.g. suggest_board=true min_gain=0.02)")
     ap.add_argument("--tmp", default="/tmp/bench_planner")
+    ap.add_argument("--keep", action="store_true",
+                    help="keep the information runs' recordings in --tmp as LAYOUT-SEED.mcap (validation offline)")
     args = ap.parse_args()
+    info_plan = {k: yaml.safe_load(v) for k, v in (kv.split("=", 1) for kv in args.info_plan)}
     tmp = Path(args.tmp)
     tmp.mkdir(parents=True, exist_ok=True)
     timing: list[tuple[float, int]] = []
@@ -133,8 +146,9 @@ def main() -> None:
             res = {}
             for strategy in ("geometric", "information"):
                 try:
-                    rows, wall, val = run(layout(name, seed, strategy, args.groups, args.moves, args.candidates),
-                                          tmp)
+                    keep = tmp / f"{name}-{seed}.mcap" if args.keep and strategy == "information" else None
+                    rows, wall, val = run(layout(name, seed, strategy, args.groups, args.moves, args.candidates,
+                                                 info_plan), tmp, keep)
                 except (SessionError, DriverError) as exc:
                     print(f"{name} seed {seed} {strategy}: refused ({str(exc)[:200]})", flush=True)
                     break
