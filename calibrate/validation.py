@@ -11,13 +11,29 @@ ones (:func:`choose_held_out`):
    per group ``T_base_board`` (static board), or one ``T_tcp_board`` (board on the tool). A
    held-out group without training views (leave-one-group-out) gets its board pose from its
    other held-out views, view by view (leave one out), never from the predicted view itself;
+   a fixed camera's view of a still board is the exception (below);
 3. every held-out view's corners are predicted from its reported arm pose and compared with the
    detected ones: RMS in pixels and in millimetres at the board (each corner's pixel misfit
    mapped into the board plane through the projection's local 2 x 2 Jacobian);
 4. beside it, what the result's own error model predicts for that RMS: the camera pose's
-   covariance, the arm's estimated pose noise (per tool axis) and the corner noise, propagated
-   to every predicted corner (the fitted board pose's own uncertainty is left out: it rests on
-   many views). ``ratio`` = measured / predicted: about 1 when the 1-sigma is honest.
+   covariance, the arm's estimated pose noise (per tool axis), the arm's kinematic error at
+   that pose beyond what the training poses share (:mod:`calibrate.validation_arm`; then the
+   camera covariance without its kinematic share, counted once) and the corner noise,
+   propagated to every predicted corner (a board pose fitted on the training views is taken as
+   exact: it rests on many views). ``ratio`` = measured / predicted: about 1 when the 1-sigma
+   is honest.
+
+A fixed camera looking at a still board sees the same image at every sample of the group, so a
+board pose fitted on the group's training views (its own among them) or the solve's (which its
+own views pin through Y) predicts its held-out view to the corner noise whatever Y's error:
+0.11-0.31x what the 1-sigma said at the validation moves of simulated sessions
+(benchmarks/bench_planner.py). What is fresh at a
+held-out sample is the arm's pose and the wrist cameras' views, so a fixed camera's held-out
+view is predicted through them (:func:`_chain_terms`): the board pose the same sample's wrist
+views give with X and the reported arm pose, then ``C = Y^-1 W``, the closure AXB = YC at a
+pose the solve never saw. What the 1-sigma predicts for it adds that board pose's uncertainty:
+the wrist views' corner noise, X's covariance and the arm's noise, propagated through the fit.
+Where no wrist camera saw the board at that sample, the group's board pose as above.
 
 Uses the image-level solve's own camera model (``calibrate.bundle.camera``) and board geometry.
 """
@@ -31,6 +47,7 @@ import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.calibrate.bundle.camera import project_points
 from hybrid_handeye.calibrate.errors import CalibrationInputError
+from hybrid_handeye.calibrate.validation_arm import kinematic_share, without_kinematic_share
 
 STEP = 1e-6  # metres / radians: the central differences' step
 MIN_TRAINING_PER_GROUP = 2  # a group keeps at least this many training samples
@@ -139,10 +156,11 @@ class _Ctx:
     intr: Mapping[str, object]
     corner_px: float | None  # corner noise (1-sigma per image axis)
     arm_sigma: np.ndarray  # (6,) per tool axis [t (m), phi (rad)]; zeros: exact
+    kin_cov: tuple  # per sample: 6x6 tool-frame share of the arm's kinematic error (validation_arm)
     board_mount: str
 
 
-def _context(dataset, result, board_mount: str) -> _Ctx:
+def _context(dataset, result, board_mount: str, training=frozenset()) -> _Ctx:
     from hybrid_handeye.calibrate.board import object_points
     from hybrid_handeye.recordings.rig import parse_intrinsics
 
@@ -154,15 +172,19 @@ def _context(dataset, result, board_mount: str) -> _Ctx:
     sr = noise.get("robot_rotation_deg_tool_xyz") or [noise.get("robot_rotation_deg", 0.0)] * 3
     corner = result.extra.get("pixel_noise_px", noise.get("pixel_px"))
     cams = {n: c for n, c in result.cameras.items() if n in dataset.cameras}
+    kin = kinematic_share(dataset, result, training)
     return _Ctx(board=dataset.board, P=P * float(scale), mounts={n: c.mount for n, c in cams.items()},
                 poses={n: np.asarray(c.T, dtype=float) for n, c in cams.items()},
-                cov={n: None if c.covariance is None else np.asarray(c.covariance, dtype=float)
+                cov={n: None if c.covariance is None else
+                     without_kinematic_share(np.asarray(c.covariance, dtype=float),
+                                             c.extra.get("sigma_robot_kinematics") if kin[0] else None)
                      for n, c in cams.items()},
                 intr={n: parse_intrinsics({k: c.intrinsics[k] for k in ("size", "K", "dist")},  # not its sigma
                                           f"result camera '{n}'") if c.intrinsics
                       else dataset.cameras[n].intrinsics for n, c in cams.items()},
                 corner_px=None if corner is None else float(corner),
                 arm_sigma=np.r_[np.asarray(st, float) * 1e-3, np.radians(np.asarray(sr, float))],
+                kin_cov=kin,
                 board_mount=board_mount)
 
 
@@ -225,9 +247,17 @@ def _jacobian(f: Callable[[int, float], np.ndarray]) -> np.ndarray:
     return np.stack([(f(k, STEP) - f(k, -STEP)) / (2 * STEP) for k in range(6)], axis=-1)
 
 
-def _view_terms(ctx: _Ctx, view, W: np.ndarray):
+def _arm_cov(ctx: _Ctx, view, through_y: bool = False) -> np.ndarray:
+    """6x6 tool-frame covariance of the arm's reported pose at ``view``: its noise and kinematic
+    share (``through_y``: a fixed camera's view predicted through it,
+    :func:`calibrate.validation_arm.kinematic_share`)."""
+    return np.diag(ctx.arm_sigma ** 2) + ctx.kin_cov[1 if through_y else 0].get(int(view.sample), 0.0)
+
+
+def _view_terms(ctx: _Ctx, view, W: np.ndarray, board_cov: np.ndarray | None = None):
     """Per corner of one view: squared misfit (px^2, mm^2) and the model's predicted mean square
-    (px^2, mm^2; nan without a camera covariance)."""
+    (px^2, mm^2; nan without a camera covariance); ``board_cov`` (6x6, the perturbation of
+    :func:`_perturbed`, left) the board pose's covariance, when it counts."""
     Tc, A = ctx.poses[view.camera], view.T_base_tcp
     T_cb = _left(ctx, view) @ W
     P = ctx.P[view.corner_ids]
@@ -244,10 +274,56 @@ def _view_terms(ctx: _Ctx, view, W: np.ndarray):
     C = np.einsum("nik,kl,njl->nij", Jc, cov, Jc) + ctx.corner_px ** 2 * np.eye(2)
     if np.any(ctx.arm_sigma > 0) and (ctx.board_mount == "tool" or ctx.mounts[view.camera] == "wrist"):
         Ja = _jacobian(lambda k, h: _project(ctx, view, _left(ctx, view, A=_perturbed(A, k, h, True)) @ W, P))
-        C = C + np.einsum("nik,k,njk->nij", Ja, ctx.arm_sigma ** 2, Ja)
+        C = C + np.einsum("nik,kl,njl->nij", Ja, _arm_cov(ctx, view), Ja)
+    if board_cov is not None:
+        Jw = _jacobian(lambda k, h: _project(ctx, view, _left(ctx, view) @ _perturbed(W, k, h, False), P))
+        C = C + np.einsum("nik,kl,njl->nij", Jw, board_cov, Jw)
     C_mm = np.einsum("nik,nkl,njl->nij", Jb_inv, C, Jb_inv) * 1e6
     return (np.sum(e ** 2, 1), np.sum(d_mm ** 2, 1), np.trace(C, axis1=1, axis2=2),
             np.trace(C_mm, axis1=1, axis2=2))
+
+
+def _fresh_views(ctx: _Ctx, view, held_views) -> list:
+    """For a fixed camera's view of a still board: the wrist cameras' views of the same sample
+    (what is fresh there, module docstring); else none."""
+    if ctx.board_mount == "tool" or ctx.mounts[view.camera] != "fixed":
+        return []
+    return [v for v in held_views if v.sample == view.sample and ctx.mounts.get(v.camera) == "wrist"]
+
+
+def _fit_jacobians(ctx: _Ctx, view, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(2N, 6) each: the view's corners against the board pose ``W``, its camera's pose and the
+    arm's pose (the perturbations of :func:`_perturbed`)."""
+    P, Tc, A = ctx.P[view.corner_ids], ctx.poses[view.camera], view.T_base_tcp
+    JW = _jacobian(lambda k, h: _project(ctx, view, _left(ctx, view) @ _perturbed(W, k, h, False), P))
+    JX = _jacobian(lambda k, h: _project(ctx, view, _left(ctx, view, T_cam_parent=_perturbed(Tc, k, h, False)) @ W, P))
+    JA = _jacobian(lambda k, h: _project(ctx, view, _left(ctx, view, A=_perturbed(A, k, h, True)) @ W, P))
+    return JW.reshape(-1, 6), JX.reshape(-1, 6), JA.reshape(-1, 6)
+
+
+def _board_fit_cov(ctx: _Ctx, views, W: np.ndarray) -> np.ndarray:
+    """6x6 covariance ([dt, dphi], left) of the board pose ``W`` fitted on ``views`` (wrist): the
+    corner noise through the fit's normal equations, plus each view's camera covariance and the
+    arm's noise carried through the fit (``-N^-1 J_W^T J_u`` per unknown ``u`` held fixed in it)."""
+    JW, JX, JA = zip(*(_fit_jacobians(ctx, v, W) for v in views))
+    N_inv = np.linalg.inv(sum(J.T @ J for J in JW))
+    cov = ctx.corner_px ** 2 * N_inv
+    for v, Jw, Jx, Ja in zip(views, JW, JX, JA):
+        if ctx.cov[v.camera] is not None:
+            G = N_inv @ Jw.T @ Jx
+            cov = cov + G @ ctx.cov[v.camera] @ G.T
+        G = N_inv @ Jw.T @ Ja
+        cov = cov + G @ _arm_cov(ctx, v, through_y=True) @ G.T
+    return cov
+
+
+def _chain_terms(ctx: _Ctx, view, via):
+    """:func:`_view_terms` of a fixed camera's held-out ``view`` predicted through the same
+    sample's wrist ``via`` views (module docstring); None when they give no board pose."""
+    W = _fit_board(ctx, via)
+    if W is None:
+        return None
+    return _view_terms(ctx, view, W, board_cov=_board_fit_cov(ctx, via, W))
 
 
 def _board_for(ctx: _Ctx, view, train_views, held_views, fitted: dict) -> np.ndarray | None:
@@ -265,12 +341,13 @@ def _board_for(ctx: _Ctx, view, train_views, held_views, fitted: dict) -> np.nda
 
 
 def predict_held_out(dataset, split: Split, result, board_mount: str = "static",
-                     boards: Mapping | None = None) -> Validation:
+                     boards: Mapping | None = None, fixed_through_wrist: bool = True) -> Validation:
     """Each held-out view's corners predicted from its reported arm pose, ``result`` (made from
     ``split.training`` only) and the board fitted on the training views (module docstring), or
     the board poses ``boards`` the solve of the training views estimated (group -> T_base_board,
-    ``"tool"`` -> T_tcp_board)."""
-    ctx = _context(dataset, result, board_mount)
+    ``"tool"`` -> T_tcp_board); a fixed camera's view of a still board through the same sample's
+    wrist views unless ``fixed_through_wrist`` is False (then as every view)."""
+    ctx = _context(dataset, result, board_mount, split.training)
     usable = [v for v in dataset.views if v.camera in ctx.poses]
     train = [v for v in usable if v.sample in split.training]
     held = [v for v in usable if v.sample in split.held_out]
@@ -278,6 +355,12 @@ def predict_held_out(dataset, split: Split, result, board_mount: str = "static",
     per: dict[str, list] = {}
     unpredicted = 0
     for v in held:
+        via = _fresh_views(ctx, v, held) if fixed_through_wrist else []
+        if via:
+            terms = _chain_terms(ctx, v, via)
+            if terms is not None:
+                per.setdefault(v.camera, []).append((int(v.sample), *terms))
+                continue
         W = _board_for(ctx, v, train, held, fitted)
         if W is None:
             unpredicted += 1
@@ -351,8 +434,10 @@ def cross_validated(dataset, folds, result, solved: Mapping[str, np.ndarray], bo
                            covariance=None if c.covariance is None else np.asarray(c.covariance) * grow)
                 for n, c in result.cameras.items() if n in fold.cameras and n in solved}
         split = Split(training=frozenset(dataset.samples) - fold.held_out, held_out=fold.held_out)
+        # the folds' own board poses (else refitted with the deployed cameras) for every view: the
+        # arm-model choice (calibrate/bundle/model_choice.py) judges its candidates by this prediction
         val = predict_held_out(dataset, split, replace(result, cameras=cams), board_mount,
-                               boards=fold.boards if own else None)  # else refitted with the deployed cameras
+                               boards=fold.boards if own else None, fixed_through_wrist=False)
         unpredicted += val.unpredicted
         for n, c in val.cameras.items():
             per.setdefault(n, []).append(c)

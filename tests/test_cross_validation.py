@@ -41,7 +41,8 @@ def test_a_jackknife_fold_predicts_as_a_solve_from_scratch_without_its_samples(n
     fold = res.jackknife_folds[0]
     split = Split(training=frozenset(ds.samples) - fold.held_out, held_out=fold.held_out)
     cold = predict_held_out(ds, split, solve_image_level(subset(ds, split.training), None,
-                                                         BundleOptions(empirical_sigma=False)))
+                                                         BundleOptions(empirical_sigma=False)),
+                            fixed_through_wrist=False)  # as the folds predict (their board poses)
     one = cross_validated(ds, (fold,), out, res.cameras, units=len(res.jackknife_folds))
     for n, c in cold.cameras.items():
         assert one.cameras[n].views == c.views

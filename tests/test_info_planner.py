@@ -207,11 +207,9 @@ def test_validation_moves_are_recorded_but_never_solved_with(tmp_path):
     assert set(val.held_out) == set(held) and not set(val.held_out) & set(val.training)
     for name, c in val.cameras.items():
         assert c.views == 2 and 0 < c.rms_px < 5 and c.ratio is not None and c.ratio < 5
-        # a fixed camera's view of the still board is predicted through the board pose fitted on its
-        # own training views, which absorbs Y's error: its error may fall far below what Y's 1-sigma
-        # says (0.15 here); the wrist camera's goes through the arm's pose and X, and must agree
-        if name == "wrist":
-            assert 0.2 < c.ratio, c
+        # the fixed camera's too: predicted through the same sample's wrist view, not through the board
+        # pose its own training views pinned (which absorbed Y's error: 0.15 here before, 0.34 now)
+        assert 0.25 < c.ratio, (name, c)
     assert any(ln.startswith("validation on 2 fresh moves") for ln in lines)
 
 

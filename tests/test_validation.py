@@ -86,6 +86,35 @@ def test_a_wrong_camera_pose_predicts_clearly_worse(rig):
         assert c.ratio > 3
 
 
+def test_a_fixed_cameras_held_out_view_shows_all_of_a_wrong_y(rig):
+    """A fixed camera's held-out view of the still board is predicted through the same sample's
+    wrist view (the closure at a pose the solve never saw), not through a board pose its own
+    training views pinned: a wrong Y shows in full (the old prediction, through the board fitted
+    on the group's training views, absorbed a quarter of it here and most of it in a session,
+    where the fixed camera's views of a group are one image)."""
+    from hybrid_handeye.calibrate.board import object_points
+    from hybrid_handeye.calibrate.bundle.camera import project_points
+
+    ds, truth, split, result, val = rig
+    D = tf.make_T(tf.exp_so3(np.radians([0.1, 0, 0])), [0.002, 0, 0])
+    wrong = dataclasses.replace(result, cameras={n: dataclasses.replace(c, T=c.T @ D) if c.mount == "fixed" else c
+                                                 for n, c in result.cameras.items()})
+    _, P = object_points(ds.board)
+    intr = ds.cameras["fixed"].intrinsics
+    Y = result.T("fixed")
+    shift = np.concatenate([np.sum((project_points(tf.inv_T(Y) @ truth.T_base_board[v.group], P[v.corner_ids],
+                                                   intr.K, intr.dist)
+                                    - project_points(tf.inv_T(Y @ D) @ truth.T_base_board[v.group], P[v.corner_ids],
+                                                     intr.K, intr.dist)) ** 2, 1)
+                            for v in ds.views if v.camera == "fixed" and v.sample in split.held_out])
+    shift_px = float(np.sqrt(np.mean(shift)))  # ~2.9 px
+    bad = V.predict_held_out(ds, split, wrong).cameras["fixed"]
+    assert bad.rms_px > 0.9 * shift_px, (bad.rms_px, shift_px)  # the old prediction: 0.77 x
+    assert bad.ratio > 3
+    # what the 1-sigma predicts for it counts the board pose the wrist view gives (X, the arm, its corners)
+    assert val.cameras["fixed"].predicted_rms_px > 1.05 * result.extra["pixel_noise_px"]
+
+
 def test_the_board_scale_check_alone_does_not_rescale_the_prediction(rig):
     """calibration.yaml's board_scale_by_arm_motion is only the check's estimate unless the solve
     estimated the scale (--estimate-board-scale): the prediction uses the board the solve used."""
