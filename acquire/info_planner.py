@@ -3,7 +3,11 @@ geometric planner's candidates, by how much each shrinks the 1-sigma that matter
 
 Candidates: :func:`acquire.planner.plan_group` asked for ``plan.candidates`` poses (each one
 already passed the motion envelope, the robot's reachability and the board-in-view checks, as
-every geometric move does; the session's motion gate checks each again when it moves). Score:
+every geometric move does; the session's motion gate checks each again when it moves). The
+geometric plan checked their paths in its own order; the moves chosen are visited in the order
+chosen, so each pick is the best candidate whose path from the move before it passes the path
+checker (before this, the motion gate refused 4-33 chosen moves per session on the way there in
+5 of benchmarks/bench_planner.py's sessions, and its example cell's seed 2 session failed). Score:
 the expected 1-sigma of X and Y (:mod:`calibrate.design`: the image-level model's information at
 the current estimate, the arm's reading noise and its kinematic accuracy as the solve takes
 them) after adding the candidate to everything recorded so far and the moves already chosen;
@@ -109,10 +113,14 @@ def recorded_design(samples, wrist: str, fixed: str, X, Y, points, cameras: dict
 
 
 def choose_moves(design, W: np.ndarray, candidates: list[np.ndarray], n: int, arm: ArmSensitivity | None,
-                 min_gain: float = 0.0, target: tuple[float | None, float | None] = (None, None)) -> InfoPlan:
+                 min_gain: float = 0.0, target: tuple[float | None, float | None] = (None, None),
+                 path=None) -> InfoPlan:
     """Up to ``n`` of ``candidates`` (T_base_tcp, all in the group whose board pose is ``W``),
     greedily by the expected 1-sigma; ``design`` (a :class:`calibrate.design.Design`) is extended
-    with the chosen moves. ``target``: the session's (mm, deg) targets, the score's references."""
+    with the chosen moves. ``target``: the session's (mm, deg) targets, the score's references.
+    ``path`` (an :class:`acquire.planner.PathStart`: where the arm is and the path checker): each
+    pick is the best candidate whose path from the move before it (in the order chosen, which is
+    the order visited) passes the checker, so no move is proposed that the motion gate refuses."""
     j = design.group(W)
     terms = []
     for T in candidates:
@@ -125,10 +133,17 @@ def choose_moves(design, W: np.ndarray, candidates: list[np.ndarray], n: int, ar
     if len(left) < len(candidates):
         plan.notes.append(f"{len(candidates) - len(left)} candidates dropped: the arm's table does not reach them")
     current = None if before is None else before.score(*ref)
+    here = None if path is None else (np.asarray(path.T_base_tcp, float), np.asarray(path.joints, float))
+    refused = 0
     while left and len(plan.targets) < n:
         sig = [design.sigma_with(terms[i]) for i in left]
         scores = [np.inf if s is None else s.score(*ref) for s in sig]
-        k = int(np.argmin(scores))
+        k, q_end, tried = _passing(scores, [candidates[i] for i in left], path, here)
+        refused += tried
+        if k is None:
+            plan.notes.append(f"the path check refused the way to each of the {len(left)} candidates left "
+                              f"after {len(plan.targets)} moves")
+            break
         if min_gain > 0 and np.isfinite(scores[k]) and current is not None and len(plan.targets) >= MIN_MOVES \
                 and current - scores[k] < min_gain * current:
             plan.notes.append(f"group ended after {len(plan.targets)} moves: one more would shrink the 1-sigma by "
@@ -139,7 +154,25 @@ def choose_moves(design, W: np.ndarray, candidates: list[np.ndarray], n: int, ar
         plan.targets.append(candidates[i])
         plan.predicted.append(sig[k])
         current = scores[k] if np.isfinite(scores[k]) else None
+        if path is not None:
+            here = (candidates[i], q_end)
+    if refused:
+        plan.notes.append(f"{refused} better-scored candidates passed over: the path check refused the way "
+                          "there from the move before")
     return plan
+
+
+def _passing(scores: list[float], poses: list[np.ndarray], path, here) -> tuple[int | None, np.ndarray | None, int]:
+    """``(index, joints there, candidates refused before it)``: the best-scored of ``poses`` whose
+    path from ``here`` (T_base_tcp, joints) the checker passes; the best one without a ``path``."""
+    order = np.argsort(scores, kind="stable")
+    if path is None:
+        return int(order[0]), None, 0
+    for tried, k in enumerate(order):
+        v = path.checker.check(here[1], poses[k], here[0])
+        if v.ok:
+            return int(k), v.q_end, tried
+    return None, None, len(order)
 
 
 
@@ -174,7 +207,7 @@ def session_plan(session: Session, gid: int, T_home: np.ndarray, home, need: int
     W = Y @ home.sample.views[fixed].T_cam_board
     min_gain = ps.min_gain if round_ == 0 else 0.0  # replacements fill the group the plan asked for
     plan = choose_moves(design, W, pool.targets, need, arm, min_gain,
-                        (session.target_sigma_mm, session.target_sigma_deg))
+                        (session.target_sigma_mm, session.target_sigma_deg), path=session._path_start(W))
     if round_ == 0:
         session.group_moves = len(plan.targets) if len(plan.targets) < need and min_gain > 0 else session.n_moves
         last = plan.predicted[-1] if plan.predicted else None

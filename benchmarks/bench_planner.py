@@ -124,6 +124,8 @@ def main() -> None:
     ap.add_argument("--info-plan", nargs="*", default=[], metavar="KEY=VALUE",
                     help="plan settings of the information run only (e.g. suggest_board=true min_gain=0.02)")
     ap.add_argument("--tmp", default="/tmp/bench_planner")
+    ap.add_argument("--reuse-geometric", action="store_true",
+                    help="keep the geometric runs' rows in --tmp and reuse them (the lever runs' common peer)")
     ap.add_argument("--keep", action="store_true",
                     help="keep the information runs' recordings in --tmp as LAYOUT-SEED.mcap (validation offline)")
     args = ap.parse_args()
@@ -145,13 +147,19 @@ def main() -> None:
         for seed in args.seeds:
             res = {}
             for strategy in ("geometric", "information"):
+                cached = tmp / f"geometric-{name}-{seed}-{args.groups}x{args.moves}.npy"
                 try:
-                    keep = tmp / f"{name}-{seed}.mcap" if args.keep and strategy == "information" else None
-                    rows, wall, val = run(layout(name, seed, strategy, args.groups, args.moves, args.candidates,
-                                                 info_plan), tmp, keep)
+                    if strategy == "geometric" and args.reuse_geometric and cached.exists():  # its rows as before
+                        rows, wall, val = np.load(cached), 0.0, None
+                    else:
+                        keep = tmp / f"{name}-{seed}.mcap" if args.keep and strategy == "information" else None
+                        rows, wall, val = run(layout(name, seed, strategy, args.groups, args.moves, args.candidates,
+                                                     info_plan), tmp, keep)
                 except (SessionError, DriverError) as exc:
                     print(f"{name} seed {seed} {strategy}: refused ({str(exc)[:200]})", flush=True)
                     break
+                if strategy == "geometric" and args.reuse_geometric:
+                    np.save(cached, rows)
                 res[strategy] = rows
                 print(f"{name} seed {seed} {strategy:11s} ({wall:.0f} s): " + "  ".join(
                     f"g{g + 1} {r[0]:.3f}mm/{r[1]:.4f}deg err {r[2]:.3f}mm/{r[3]:.4f}deg" for g, r in enumerate(rows)),

@@ -131,6 +131,45 @@ def test_the_planner_only_proposes_candidates_that_passed_the_checks():
         assert admissible(T) is None and any(np.allclose(T, P) for P in pool)
 
 
+class _LegChecker:
+    """A path checker that refuses every move turning the tool by more than ``max_deg`` (as the real
+    one refuses a leg whose joints would turn too fast): the verdict's ``ok``, ``reason``, ``q_end``."""
+
+    def __init__(self, max_deg: float):
+        self.max_deg = max_deg
+        self.legs: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def check(self, q_from, T_to, T_from):
+        from types import SimpleNamespace
+
+        self.legs.append((T_from, T_to))
+        turn = np.degrees(tf.rotation_angle(T_to[:3, :3] @ T_from[:3, :3].T))
+        ok = turn <= self.max_deg
+        return SimpleNamespace(ok=ok, reason=None if ok else f"turns {turn:.0f} deg", q_end=np.zeros(6))
+
+
+def _legs(T_home, targets):
+    poses = [T_home] + list(targets)
+    return [np.degrees(tf.rotation_angle(b[:3, :3] @ a[:3, :3].T)) for a, b in zip(poses, poses[1:])]
+
+
+def test_the_planner_visits_its_moves_only_along_paths_the_checker_passes():
+    """The moves are chosen greedily, so they are visited in another order than the candidates'
+    (which the geometric plan checked in its own order): each pick's way from the move before it
+    must pass the checker, or the motion gate refuses it in the session."""
+    from hybrid_handeye.acquire.planner import PathStart
+
+    X, Y, W, T_home, view, _ = _scene()
+    pool = plan_group(T_home, X, view, PlanSettings(), lambda T: None, rng=3, n=30).targets
+    free = choose_moves(Design(X, Y, POINTS, CAM, CAM), W, pool, 10, None)
+    assert max(_legs(T_home, free.targets)) > 40  # unchecked, the greedy order turns far between moves
+    checker = _LegChecker(40.0)
+    plan = choose_moves(Design(X, Y, POINTS, CAM, CAM), W, pool, 10, None,
+                        path=PathStart(T_home, np.zeros(6), checker))
+    assert len(plan.targets) == 10 and max(_legs(T_home, plan.targets)) <= 40
+    assert any("passed over" in n for n in plan.notes)
+
+
 def test_min_gain_ends_a_group_early_but_not_before_three_moves():
     X, Y, W, T_home, view, _ = _scene()
     pool = plan_group(T_home, X, view, PlanSettings(), lambda T: None, rng=2, n=30).targets
