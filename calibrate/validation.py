@@ -306,7 +306,7 @@ def _board_fit_cov(ctx: _Ctx, views, W: np.ndarray) -> np.ndarray:
     corner noise through the fit's normal equations, plus each view's camera covariance and the
     arm's noise carried through the fit (``-N^-1 J_W^T J_u`` per unknown ``u`` held fixed in it)."""
     JW, JX, JA = zip(*(_fit_jacobians(ctx, v, W) for v in views))
-    N_inv = np.linalg.inv(sum(J.T @ J for J in JW))
+    N_inv = np.linalg.pinv(sum(J.T @ J for J in JW), hermitian=True)
     cov = ctx.corner_px ** 2 * N_inv
     for v, Jw, Jx, Ja in zip(views, JW, JX, JA):
         if ctx.cov[v.camera] is not None:
@@ -323,6 +323,8 @@ def _chain_terms(ctx: _Ctx, view, via):
     W = _fit_board(ctx, via)
     if W is None:
         return None
+    if ctx.corner_px is None or ctx.cov[view.camera] is None:  # no 1-sigma to predict with
+        return _view_terms(ctx, view, W)
     return _view_terms(ctx, view, W, board_cov=_board_fit_cov(ctx, via, W))
 
 
