@@ -7,9 +7,11 @@ the robot's stated accuracy as its prior), of which the solve absorbed what the 
 share (a constant tool-frame error into X, a constant base-frame one into the board poses and
 Y); the rest is fresh at a pose far from the training ones. The result's covariance holds the
 same DH error's share in X and Y, so the prediction counts it once: at the pose, with the
-camera covariance's share taken out. Measured on simulated sessions (benchmarks/bench_planner.py,
-robot error and factory calibration on): without it the 1-sigma predicted up to 3.1x too little
-at the validation moves; counting it twice, down to 0.37x.
+camera covariance's share taken out. Measured at the 3 validation moves of 31 simulated sessions
+(benchmarks/bench_planner.py, robot error and factory calibration on; benchmarks/README.md):
+without it the wrist camera's error was up to 2.9x what the 1-sigma predicted (1.24x pooled over
+the sessions), with it 0.37-1.49x (0.88x pooled); counted twice (the camera covariance's share
+left in), down to 0.37x on 4 sessions where once gave 0.50.
 """
 
 from __future__ import annotations
