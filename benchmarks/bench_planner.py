@@ -97,6 +97,7 @@ class Recorder(SessionObserver):
 
 
 def run(raw: dict, tmp: Path, keep: Path | None = None) -> tuple[np.ndarray, float, object]:
+    """``(rows, wall s, the session's summary)``."""
     rig = parse_rig(copy.deepcopy(raw))
     truth = {n: np.asarray(c.true_pose, float) for n, c in rig.cameras.items()}
     rec = Recorder(truth)
@@ -106,7 +107,7 @@ def run(raw: dict, tmp: Path, keep: Path | None = None) -> tuple[np.ndarray, flo
     summary = run_session(rig, out, progress=lambda line: None, observer=rec)
     if keep is None:
         out.unlink(missing_ok=True)
-    return np.array(rec.rows), time.perf_counter() - t0, summary.validation
+    return np.array(rec.rows), time.perf_counter() - t0, summary
 
 
 def first_reaching(rows: np.ndarray, mm: float, deg: float) -> float:
@@ -150,18 +151,21 @@ def main() -> None:
                 cached = tmp / f"geometric-{name}-{seed}-{args.groups}x{args.moves}.npy"
                 try:
                     if strategy == "geometric" and args.reuse_geometric and cached.exists():  # its rows as before
-                        rows, wall, val = np.load(cached), 0.0, None
+                        rows, wall, summary_ = np.load(cached), 0.0, None
                     else:
                         keep = tmp / f"{name}-{seed}.mcap" if args.keep and strategy == "information" else None
-                        rows, wall, val = run(layout(name, seed, strategy, args.groups, args.moves, args.candidates,
-                                                     info_plan), tmp, keep)
+                        rows, wall, summary_ = run(layout(name, seed, strategy, args.groups, args.moves,
+                                                          args.candidates, info_plan), tmp, keep)
                 except (SessionError, DriverError) as exc:
                     print(f"{name} seed {seed} {strategy}: refused ({str(exc)[:200]})", flush=True)
                     break
                 if strategy == "geometric" and args.reuse_geometric:
                     np.save(cached, rows)
                 res[strategy] = rows
-                print(f"{name} seed {seed} {strategy:11s} ({wall:.0f} s): " + "  ".join(
+                val = None if summary_ is None else summary_.validation
+                moves = "reused" if summary_ is None else (f"{summary_.samples} samples, "
+                                                           f"{summary_.events.get('skip', 0)} moves skipped")
+                print(f"{name} seed {seed} {strategy:11s} ({wall:.0f} s, {moves}): " + "  ".join(
                     f"g{g + 1} {r[0]:.3f}mm/{r[1]:.4f}deg err {r[2]:.3f}mm/{r[3]:.4f}deg" for g, r in enumerate(rows)),
                     flush=True)
                 if val is not None:
