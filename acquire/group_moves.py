@@ -108,12 +108,11 @@ class GroupMoves:
         return plan
 
     def _targets(self, gid: int, T_home, home: Capture, need: int, round_: int) -> tuple[list[np.ndarray], bool]:
-        """The next targets and whether the path back home passed the path check (the information
-        plan's subset of the checked candidates: its way home is left to the motion gate)."""
+        """The next targets and whether the path back home passed the path check."""
         if self.plan_settings.strategy == "information":
             from hybrid_handeye.acquire.info_planner import session_plan
 
-            return session_plan(self, gid, T_home, home, need, round_), True
+            return session_plan(self, gid, T_home, home, need, round_)
         plan = self._plan(gid, T_home, home, need, round_)
         return plan.targets, plan.returns_home
 

@@ -7,7 +7,9 @@ every geometric move does; the session's motion gate checks each again when it m
 geometric plan checked their paths in its own order; the moves chosen are visited in the order
 chosen, so each pick is the best candidate whose path from the move before it passes the path
 checker (before this, the motion gate refused 4-33 chosen moves per session on the way there in
-5 of benchmarks/bench_planner.py's sessions, and its example cell's seed 2 session failed). Score:
+5 of benchmarks/bench_planner.py's sessions, and its example cell's seed 2 session failed); the way
+from the last pick back to the group's home pose is checked too (``returns_home``: when it is
+refused the session leaves the arm there, as with a geometric plan). Score:
 the expected 1-sigma of X and Y (:mod:`calibrate.design`: the image-level model's information at
 the current estimate, the arm's reading noise and its kinematic accuracy as the solve takes
 them) after adding the candidate to everything recorded so far and the moves already chosen;
@@ -49,6 +51,7 @@ class InfoPlan:
     predicted: list  # calibrate.design.Sigma after each chosen move
     before: object | None  # the Sigma before the group (None: X and Y not determined yet)
     notes: list[str] = field(default_factory=list)
+    returns_home: bool = True  # the path from the last move back to the home pose passes (or is not checked)
 
 
 class ArmSensitivity:
@@ -114,13 +117,15 @@ def recorded_design(samples, wrist: str, fixed: str, X, Y, points, cameras: dict
 
 def choose_moves(design, W: np.ndarray, candidates: list[np.ndarray], n: int, arm: ArmSensitivity | None,
                  min_gain: float = 0.0, target: tuple[float | None, float | None] = (None, None),
-                 path=None) -> InfoPlan:
+                 path=None, home: np.ndarray | None = None) -> InfoPlan:
     """Up to ``n`` of ``candidates`` (T_base_tcp, all in the group whose board pose is ``W``),
     greedily by the expected 1-sigma; ``design`` (a :class:`calibrate.design.Design`) is extended
     with the chosen moves. ``target``: the session's (mm, deg) targets, the score's references.
     ``path`` (an :class:`acquire.planner.PathStart`: where the arm is and the path checker): each
     pick is the best candidate whose path from the move before it (in the order chosen, which is
-    the order visited) passes the checker, so no move is proposed that the motion gate refuses."""
+    the order visited) passes the checker, so no move is proposed that the motion gate refuses;
+    then ``returns_home`` says whether the way from the last one back to ``home`` (T_base_tcp,
+    default ``path``'s start) passes."""
     j = design.group(W)
     terms = []
     for T in candidates:
@@ -159,6 +164,9 @@ def choose_moves(design, W: np.ndarray, candidates: list[np.ndarray], n: int, ar
     if refused:
         plan.notes.append(f"{refused} better-scored candidates passed over: the path check refused the way "
                           "there from the move before")
+    if path is not None and plan.targets:
+        T_home = np.asarray(path.T_base_tcp if home is None else home, dtype=float)
+        plan.returns_home = bool(path.checker.check(here[1], T_home, here[0]).ok)
     return plan
 
 
@@ -182,7 +190,8 @@ def _references(target) -> tuple[float, float]:
     return (mm or REFERENCE[0], deg or REFERENCE[1])
 
 
-def session_plan(session: Session, gid: int, T_home: np.ndarray, home, need: int, round_: int) -> list[np.ndarray]:
+def session_plan(session: Session, gid: int, T_home: np.ndarray, home, need: int,
+                 round_: int) -> tuple[list[np.ndarray], bool]:
     """The next ``need`` moves of group ``gid`` for the session (``home`` its home capture):
     chosen by information among ``plan.candidates`` geometric ones, or the geometric plan itself
     when there is no fixed camera or no guess of its pose yet. The session's ``group_moves``
@@ -195,7 +204,7 @@ def session_plan(session: Session, gid: int, T_home: np.ndarray, home, need: int
     fixed = next((f for f in session.fixed if f in session.Y_guess and home.sample.views[f].accepted), None)
     pool = session._plan(gid, T_home, home, max(need, ps.candidates) if fixed else need, round_, wanted=need)
     if fixed is None:
-        return pool.targets
+        return pool.targets, pool.returns_home
     cams = {}
     for name in (wrist, fixed):
         size = session.intrinsics[name]["size"]
@@ -207,7 +216,8 @@ def session_plan(session: Session, gid: int, T_home: np.ndarray, home, need: int
     W = Y @ home.sample.views[fixed].T_cam_board
     min_gain = ps.min_gain if round_ == 0 else 0.0  # replacements fill the group the plan asked for
     plan = choose_moves(design, W, pool.targets, need, arm, min_gain,
-                        (session.target_sigma_mm, session.target_sigma_deg), path=session._path_start(W))
+                        (session.target_sigma_mm, session.target_sigma_deg), path=session._path_start(W),
+                        home=T_home)
     if round_ == 0:
         session.group_moves = len(plan.targets) if len(plan.targets) < need and min_gain > 0 else session.n_moves
         last = plan.predicted[-1] if plan.predicted else None
@@ -218,4 +228,4 @@ def session_plan(session: Session, gid: int, T_home: np.ndarray, home, need: int
     for note in plan.notes:
         session.event("note", gid, f"plan: {note}")
         session.progress(f"  plan: {note}")
-    return plan.targets
+    return plan.targets, plan.returns_home

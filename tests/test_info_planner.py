@@ -157,6 +157,8 @@ def test_the_planner_visits_its_moves_only_along_paths_the_checker_passes():
     """The moves are chosen greedily, so they are visited in another order than the candidates'
     (which the geometric plan checked in its own order): each pick's way from the move before it
     must pass the checker, or the motion gate refuses it in the session."""
+    from types import SimpleNamespace
+
     from hybrid_handeye.acquire.planner import PathStart
 
     X, Y, W, T_home, view, _ = _scene()
@@ -168,6 +170,16 @@ def test_the_planner_visits_its_moves_only_along_paths_the_checker_passes():
                         path=PathStart(T_home, np.zeros(6), checker))
     assert len(plan.targets) == 10 and max(_legs(T_home, plan.targets)) <= 40
     assert any("passed over" in n for n in plan.notes)
+    # and the way back home from the last move: checked, said (the session then leaves the arm there)
+    last = plan.targets[-1]
+    assert plan.returns_home == (_legs(last, [T_home])[0] <= 40)
+    homeless = _LegChecker(40.0)
+    homeless.check = lambda q, T_to, T_from, c=homeless.check: (
+        SimpleNamespace(ok=False, reason="no way home", q_end=None) if np.allclose(T_to, T_home)
+        else c(q, T_to, T_from))
+    plan = choose_moves(Design(X, Y, POINTS, CAM, CAM), W, pool, 10, None,
+                        path=PathStart(T_home, np.zeros(6), homeless))
+    assert len(plan.targets) == 10 and not plan.returns_home
 
 
 def test_min_gain_ends_a_group_early_but_not_before_three_moves():
