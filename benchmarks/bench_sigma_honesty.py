@@ -83,6 +83,14 @@ def honest_share(C3: np.ndarray, k: float, rng: np.random.Generator, n: int = 20
     return float(np.mean(np.einsum("ij,ij->i", x, x) > k * k * np.trace(C3)))
 
 
+def narrowest(e3: np.ndarray, C3: np.ndarray) -> tuple[float, float]:
+    """``(1-sigma mm, error / 1-sigma)`` along the covariance's narrowest direction (with the arm's
+    kinematics corrected: the one translation direction no unidentifiable DH parameter reaches)."""
+    w, V = np.linalg.eigh(C3)
+    sd = float(np.sqrt(max(w[0], 1e-30)))
+    return sd * 1e3, float(e3 @ V[:, 0]) / sd
+
+
 def summarise(runs: list[dict]) -> None:
     rng = np.random.default_rng(0)
     print(f"\n{'camera':<7} {'part':<12} {'err/sigma per seed':<52} {'>1s obs/honest':>15} {'>2s obs/honest':>15} "
@@ -103,6 +111,11 @@ def summarise(runs: list[dict]) -> None:
                   f"{obs[1]:>6.2f} / {np.mean(honest[1]):.2f}  {obs[2]:>6.2f} / {np.mean(honest[2]):.3f} "
                   f"{np.mean(d2):>8.2f} {np.mean(d2 > CHI2_3[1]):>8.2f} {np.mean(d2 > CHI2_3[2]):>8.2f}")
             print(f"{'':<20}d2 per seed: {' '.join(f'{x:.1f}' for x in d2)}")
+            if part == "translation":
+                narrow = [narrowest(r[name][0][sl], r[name][1][sl, sl]) for r in runs]
+                z = np.array([x[1] for x in narrow])
+                print(f"{'':<20}narrowest direction: 1-sigma mm {' '.join(f'{x[0]:.3f}' for x in narrow)}; "
+                      f"error / it {' '.join(f'{x:+.1f}' for x in z)}; RMS {np.sqrt(np.mean(z * z)):.2f} (honest: 1)")
     for name in runs[0]["live"]:
         for i, part in enumerate(("translation", "rotation")):
             ratios = np.array([r["live"][name][i] for r in runs if name in r["live"]])
