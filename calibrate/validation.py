@@ -258,7 +258,6 @@ def _view_terms(ctx: _Ctx, view, W: np.ndarray, board_cov: np.ndarray | None = N
     """Per corner of one view: squared misfit (px^2, mm^2) and the model's predicted mean square
     (px^2, mm^2; nan without a camera covariance); ``board_cov`` (6x6, the perturbation of
     :func:`_perturbed`, left) the board pose's covariance, when it counts."""
-    Tc, A = ctx.poses[view.camera], view.T_base_tcp
     T_cb = _left(ctx, view) @ W
     P = ctx.P[view.corner_ids]
     e = view.corners_px - _project(ctx, view, T_cb, P)
@@ -270,13 +269,13 @@ def _view_terms(ctx: _Ctx, view, W: np.ndarray, board_cov: np.ndarray | None = N
     if cov is None or ctx.corner_px is None:
         nan = np.full(len(e), np.nan)
         return np.sum(e ** 2, 1), np.sum(d_mm ** 2, 1), nan, nan
-    Jc = _jacobian(lambda k, h: _project(ctx, view, _left(ctx, view, T_cam_parent=_perturbed(Tc, k, h, False)) @ W, P))
+    Jc = _camera_jacobian(ctx, view, W)
     C = np.einsum("nik,kl,njl->nij", Jc, cov, Jc) + ctx.corner_px ** 2 * np.eye(2)
     if np.any(ctx.arm_sigma > 0) and (ctx.board_mount == "tool" or ctx.mounts[view.camera] == "wrist"):
-        Ja = _jacobian(lambda k, h: _project(ctx, view, _left(ctx, view, A=_perturbed(A, k, h, True)) @ W, P))
+        Ja = _arm_jacobian(ctx, view, W)
         C = C + np.einsum("nik,kl,njl->nij", Ja, _arm_cov(ctx, view), Ja)
     if board_cov is not None:
-        Jw = _jacobian(lambda k, h: _project(ctx, view, _left(ctx, view) @ _perturbed(W, k, h, False), P))
+        Jw = _board_jacobian(ctx, view, W)
         C = C + np.einsum("nik,kl,njl->nij", Jw, board_cov, Jw)
     C_mm = np.einsum("nik,nkl,njl->nij", Jb_inv, C, Jb_inv) * 1e6
     return (np.sum(e ** 2, 1), np.sum(d_mm ** 2, 1), np.trace(C, axis1=1, axis2=2),
@@ -291,14 +290,29 @@ def _fresh_views(ctx: _Ctx, view, held_views) -> list:
     return [v for v in held_views if v.sample == view.sample and ctx.mounts.get(v.camera) == "wrist"]
 
 
+def _board_jacobian(ctx: _Ctx, view, W: np.ndarray) -> np.ndarray:
+    """(N, 2, 6) the view's corners against the board pose ``W`` (left perturbation, :func:`_perturbed`)."""
+    P = ctx.P[view.corner_ids]
+    return _jacobian(lambda k, h: _project(ctx, view, _left(ctx, view) @ _perturbed(W, k, h, False), P))
+
+
+def _camera_jacobian(ctx: _Ctx, view, W: np.ndarray) -> np.ndarray:
+    """(N, 2, 6) the view's corners against its camera's pose (left perturbation)."""
+    P, Tc = ctx.P[view.corner_ids], ctx.poses[view.camera]
+    return _jacobian(lambda k, h: _project(ctx, view, _left(ctx, view, T_cam_parent=_perturbed(Tc, k, h, False)) @ W,
+                                           P))
+
+
+def _arm_jacobian(ctx: _Ctx, view, W: np.ndarray) -> np.ndarray:
+    """(N, 2, 6) the view's corners against the arm's reported pose (right perturbation, tool frame)."""
+    P, A = ctx.P[view.corner_ids], view.T_base_tcp
+    return _jacobian(lambda k, h: _project(ctx, view, _left(ctx, view, A=_perturbed(A, k, h, True)) @ W, P))
+
+
 def _fit_jacobians(ctx: _Ctx, view, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(2N, 6) each: the view's corners against the board pose ``W``, its camera's pose and the
     arm's pose (the perturbations of :func:`_perturbed`)."""
-    P, Tc, A = ctx.P[view.corner_ids], ctx.poses[view.camera], view.T_base_tcp
-    JW = _jacobian(lambda k, h: _project(ctx, view, _left(ctx, view) @ _perturbed(W, k, h, False), P))
-    JX = _jacobian(lambda k, h: _project(ctx, view, _left(ctx, view, T_cam_parent=_perturbed(Tc, k, h, False)) @ W, P))
-    JA = _jacobian(lambda k, h: _project(ctx, view, _left(ctx, view, A=_perturbed(A, k, h, True)) @ W, P))
-    return JW.reshape(-1, 6), JX.reshape(-1, 6), JA.reshape(-1, 6)
+    return tuple(J(ctx, view, W).reshape(-1, 6) for J in (_board_jacobian, _camera_jacobian, _arm_jacobian))
 
 
 def _board_fit_cov(ctx: _Ctx, views, W: np.ndarray) -> np.ndarray:
