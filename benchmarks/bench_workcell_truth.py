@@ -30,10 +30,6 @@ from hybrid_handeye import transforms as tf
 from scipy.optimize import least_squares
 
 
-def _T(p: np.ndarray) -> np.ndarray:
-    return tf.make_T(tf.exp_so3(p[:3]), p[3:6])
-
-
 def _fit(ds, cams: dict[str, np.ndarray], T0: np.ndarray) -> float:
     """RMS px over every view with the cameras held and T_tcp_board fitted (robust to a stray view)."""
     from hybrid_handeye.calibrate.board import object_points
@@ -44,30 +40,26 @@ def _fit(ds, cams: dict[str, np.ndarray], T0: np.ndarray) -> float:
         out = []
         for v in ds.views:
             intr = ds.cameras[v.camera].intrinsics
-            T = tf.inv_T(cams[v.camera]) @ v.T_base_tcp @ _T(p)
+            T = tf.inv_T(cams[v.camera]) @ v.T_base_tcp @ tf.T_from_pose6(p)
             px, _ = cv2.projectPoints(P[v.corner_ids], cv2.Rodrigues(T[:3, :3])[0], T[:3, 3], intr.K, intr.dist)
             out.append((px.reshape(-1, 2) - v.corners_px).ravel())
         return np.concatenate(out)
 
-    r = least_squares(res, np.r_[tf.log_so3(T0[:3, :3]), T0[:3, 3]], loss="soft_l1", f_scale=0.5).fun
+    r = least_squares(res, tf.pose6_from_T(T0), loss="soft_l1", f_scale=0.5).fun
     n = np.linalg.norm(r.reshape(-1, 2), axis=1)
     return float(np.sqrt(np.mean(n[n < 2] ** 2)))
 
 
 def _errors(cams: dict, truth: dict, W: np.ndarray | None = None) -> dict[str, tuple[float, float]]:
     W = np.eye(4) if W is None else W
-    out = {}
-    for n, T in cams.items():
-        D = tf.inv_T(truth[n]) @ W @ T
-        out[n] = (float(np.linalg.norm(D[:3, 3]) * 1e3), float(np.degrees(np.linalg.norm(tf.log_so3(D[:3, :3])))))
-    return out
+    return {n: (e[1] * 1e3, float(np.degrees(e[0]))) for n, T in cams.items() for e in [tf.pose_error(W @ T, truth[n])]}
 
 
 def _common_offset(cams: dict, truth: dict, sig: dict) -> np.ndarray:
     """The one rigid transform W (truth ~ W cams) that best brings every camera to the truth, each
     camera's error in units of its 1-sigma."""
     def res(p):
-        W = _T(np.r_[p[:3], p[3:] * 1e-3])
+        W = tf.T_from_pose6(np.r_[p[:3] * 1e-3, p[3:]])
         out = []
         for n, T in cams.items():
             D = tf.inv_T(truth[n]) @ W @ T
@@ -75,7 +67,7 @@ def _common_offset(cams: dict, truth: dict, sig: dict) -> np.ndarray:
         return np.array(out)
 
     p = least_squares(res, np.zeros(6)).x
-    return _T(np.r_[p[:3], p[3:] * 1e-3])
+    return tf.T_from_pose6(np.r_[p[:3] * 1e-3, p[3:]])
 
 
 def _solve(ds):

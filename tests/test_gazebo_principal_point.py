@@ -29,7 +29,7 @@ def _with_intrinsics(ds, intr: CameraIntrinsics):
 
 
 def _turn_deg(T: np.ndarray, T_true: np.ndarray) -> float:
-    return float(np.degrees(np.linalg.norm(tf.log_so3(T_true[:3, :3].T @ T[:3, :3]))))
+    return float(np.degrees(tf.pose_error(T, T_true)[0]))
 
 
 def test_gazebo_centre_only_for_the_plugins_point():
