@@ -12,9 +12,10 @@ file) for a read-only connection that uploads nothing, e.g. to list the robot or
 poses while the operator moves the arm with the pendant's freedrive button.
 
 Settings: :class:`drivers.ur_settings.URSettings`. Parts: :mod:`drivers.ur_probe` (reaching the
-controller), :mod:`drivers.ur_state` (pose format, staleness, the move clock), :mod:`drivers.ur_safety`
-(fault words, the dashboard), :mod:`drivers.ur_identity` (model and version queries). Moves are sent
-asynchronously and waited for in Python, so Ctrl-C, a fault or a lost link stops the arm with ``stopL``.
+controller), :mod:`drivers.ur_state` (pose format, the stream's staleness and stalls, the move clock),
+:mod:`drivers.ur_safety` (fault words, the dashboard), :mod:`drivers.ur_identity` (model and version
+queries). Moves are sent asynchronously and waited for in Python, so Ctrl-C, a fault or a lost link
+stops the arm with ``stopL``.
 
 Faults, named by what happened (:class:`drivers.errors.RobotFault` ``kind``): a protective or
 emergency stop (``safety_status_bits`` / ``safety_mode``) shows in ``state().fault`` and makes
@@ -43,7 +44,7 @@ import time
 import numpy as np
 from hybrid_handeye import transforms as tf
 from hybrid_handeye.drivers.base import Robot, RobotInfo, RobotState
-from hybrid_handeye.drivers.errors import LINK_LOST, MODE_WAIT, STALL, DriverError, MoveRejected, RobotFault
+from hybrid_handeye.drivers.errors import LINK_LOST, MODE_WAIT, DriverError, MoveRejected, RobotFault
 from hybrid_handeye.drivers.ur_control import ControlProcess, control_flags, in_use_message
 from hybrid_handeye.drivers.ur_identity import robot_info
 from hybrid_handeye.drivers.ur_probe import RTDE_PORT, rtde_controller_version, unreachable_message
@@ -58,7 +59,7 @@ from hybrid_handeye.drivers.ur_safety import (
     unlock_protective_stop,
 )
 from hybrid_handeye.drivers.ur_settings import DASHBOARD_PORT, URSettings, host_problem
-from hybrid_handeye.drivers.ur_state import ClockWatch, MoveClock, MoveWatch, matrix_to_pose, pose_to_matrix
+from hybrid_handeye.drivers.ur_state import MoveClock, MoveWatch, StreamWatch, matrix_to_pose, pose_to_matrix
 
 __all__ = ["ARRIVED_M", "ARRIVED_RAD", "DASHBOARD_PORT", "FAULT_HELP", "MAX_TOOL_ACCELERATION_M_S2",
            "MAX_TOOL_SPEED_M_S", "RTDE_PORT", "URRobot", "URSettings", "dashboard_query", "fault_from_bits",
@@ -86,17 +87,16 @@ class URRobot(Robot):
         self._rx = None
         self._ctl = None
         self._info: RobotInfo | None = None
-        self._clock = ClockWatch()
+        self._stream = StreamWatch(self.host, lambda: self.settings)
         self._freedrive = False
         self._program_lost = False  # a move was abandoned because the control script stopped
-        self.stalls: list[float] = []  # the data stalls waited out (s; the latest 100)
 
     # -- connection --------------------------------------------------------------------------
     def connect(self) -> None:
         if self._rx is not None:
             return
         version = rtde_controller_version(self.host, self.settings.connect_timeout_s,
-                                          data_timeout_s=self._data_timeout())
+                                          data_timeout_s=self._stream.data_timeout_s)
         import rtde_receive
 
         try:
@@ -106,7 +106,7 @@ class URRobot(Robot):
             self._rx = None
             raise DriverError(f"{unreachable_message(self.host, RTDE_PORT, str(exc).strip())}") from None
         try:
-            self._reset_staleness()
+            self._stream.await_fresh(self._rx)
             if self.control:
                 self._connect_control()
             self._info = robot_info(self.host, version, self.settings, self._rx, self._ctl)
@@ -176,7 +176,7 @@ class URRobot(Robot):
             self.connect()
             return
         # Make sure data flows before handing over: ur_rtde's reconnect waits without limit.
-        rtde_controller_version(self.host, self.settings.connect_timeout_s, data_timeout_s=self._data_timeout())
+        rtde_controller_version(self.host, self.settings.connect_timeout_s, data_timeout_s=self._stream.data_timeout_s)
         if not self._rx.isConnected():
             try:
                 ok = self._rx.reconnect()
@@ -186,7 +186,7 @@ class URRobot(Robot):
                 raise RobotFault(f"reconnecting to the UR controller at {self.host} failed; check the "
                                  "network and that the controller is running, then retry.", kind=LINK_LOST)
         # else: the link survived a stall; fresh packages resume on the same connection.
-        self._reset_staleness()
+        self._stream.await_fresh(self._rx)
         if self._ctl is not None and not self._control_alive():
             # never ur_rtde's reconnect() on a dropped control interface (see drivers.ur_control):
             # a new interface, whose upload stops the program the old one left running
@@ -211,24 +211,6 @@ class URRobot(Robot):
         self._freedrive = False
         self._program_lost = False
 
-    def _data_timeout(self) -> float:
-        return max(0.25, self.settings.stale_timeout_s)
-
-    def _reset_staleness(self) -> None:
-        """Forget the clock baseline and wait (up to ``stale_timeout_s``) for a packet newer
-        than the one cached before (re)connecting."""
-        self._clock.reset()
-        rx = self._rx
-        before = float(rx.getTimestamp())
-        deadline = time.monotonic() + max(self.settings.stale_timeout_s, 0.1)
-        while time.monotonic() < deadline:
-            if rx.isConnected() and float(rx.getTimestamp()) != before:
-                return
-            time.sleep(0.002)
-        raise RobotFault(f"connected to the UR controller at {self.host} but it sends no data "
-                         f"(no RTDE package within {self.settings.stale_timeout_s} s). Check that "
-                         "no other client saturates the controller and that RTDE is enabled.", kind=STALL)
-
     def _require_rx(self):
         if self._rx is None:
             raise DriverError(f"the UR robot at {self.host} is not connected; call connect() first "
@@ -244,6 +226,11 @@ class URRobot(Robot):
         return self._ctl
 
     # -- state -------------------------------------------------------------------------------
+    @property
+    def stalls(self) -> list[float]:
+        """The data stalls waited out (s; the latest 100)."""
+        return self._stream.stalls
+
     def info(self) -> RobotInfo:
         if self._info is None:
             raise DriverError(f"the UR robot at {self.host} is not connected; call connect() first.")
@@ -254,12 +241,9 @@ class URRobot(Robot):
         controller) is waited out for up to ``stall_timeout_s``: only a lost link or a longer stall
         raises :class:`RobotFault`."""
         rx = self._require_rx()
-        self._check_link(rx)
         host_ns = time.time_ns()
-        ts = float(rx.getTimestamp())
-        lag = self._clock.lag(ts, time.monotonic())
-        if lag > self.settings.stale_timeout_s:
-            ts = self._wait_out_stall(rx, ts, lag)
+        ts, waited = self._stream.fresh_timestamp(rx, self._ctl, self._drop_control)
+        if waited:
             host_ns = time.time_ns()
         T = pose_to_matrix(rx.getActualTCPPose())
         q = np.asarray(rx.getActualQ(), dtype=float)
@@ -271,36 +255,6 @@ class URRobot(Robot):
             fault = "program_stopped"  # from the pendant or the dashboard, mid-move: pause, not skip
         return RobotState(T_base_tcp=T, joints=q, controller_time_s=ts, host_time_ns=host_ns,
                           moving=moving, fault=fault)
-
-    def _check_link(self, rx) -> None:
-        if not rx.isConnected():
-            if self._ctl is not None:
-                self._drop_control()
-            raise RobotFault(f"lost the RTDE connection to the UR controller at {self.host}: the "
-                             "values it returns are stale. Check the network and the controller, "
-                             "then reconnect.", kind=LINK_LOST)
-        gone = getattr(self._ctl, "gone", "")  # the control interface's process ended: why
-        if gone:
-            raise RobotFault(f"lost the control connection to the UR controller at {self.host} ({gone}). "
-                             "Check the network and the controller, then reconnect.", kind=LINK_LOST)
-
-    def _wait_out_stall(self, rx, ts: float, lag: float) -> float:
-        """Waits for a package newer than ``ts`` while the link stays up; its timestamp, or a
-        :class:`RobotFault` (kind ``stall``) after ``stall_timeout_s``."""
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < self.settings.stall_timeout_s:
-            time.sleep(0.005)
-            self._check_link(rx)  # a drop ends the wait: a lost link, not a stall
-            fresh = float(rx.getTimestamp())
-            if fresh != ts:
-                self.stalls = self.stalls[-99:] + [lag + time.monotonic() - t0]
-                self._clock.lag(fresh, time.monotonic())
-                return fresh
-        raise RobotFault(f"the UR controller at {self.host} sent no fresh data for "
-                         f"{lag + self.settings.stall_timeout_s:.1f} s while the connection stayed up "
-                         f"(stall_timeout_s {self.settings.stall_timeout_s}): the controller or this "
-                         "computer is overloaded, or the network drops packages. Close what loads them, "
-                         "then continue.", kind=STALL)
 
     def check(self) -> RobotState:
         """The state, raising :class:`RobotFault` (``kind`` the fault) if a fault stops the robot."""

@@ -1,7 +1,8 @@
 """Reading a UR controller's state: its TCP pose format (checked both ways) and the staleness of
 its stream. ``ur_rtde``'s getters keep returning the last cached packet after a drop, so the
 driver watches the controller clock against the host clock (:class:`ClockWatch`); whether the
-controller gave up an asynchronous move (:class:`MoveWatch`)."""
+controller gave up an asynchronous move (:class:`MoveWatch`); a link that dropped or a stream that
+stalls (:class:`StreamWatch`)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import time
 
 import numpy as np
 from hybrid_handeye import transforms as tf
-from hybrid_handeye.drivers.errors import DriverError, RobotFault
+from hybrid_handeye.drivers.errors import LINK_LOST, STALL, DriverError, RobotFault
 
 
 def pose_to_matrix(pose) -> np.ndarray:
@@ -57,6 +58,84 @@ class ClockWatch:
             self._baseline = min(offset, self._baseline + 1e-4 * max(0.0, now - self._prev_now))
         self._prev_ts, self._prev_now = ts, now
         return offset - self._baseline
+
+
+class StreamWatch:
+    """Whether the RTDE stream of the controller at ``host`` is live: the link still up (ur_rtde's
+    ``isConnected()``, and the control interface's process not gone), and the controller clock
+    advancing. A stream that stalls while the link stays up is waited out for ``stall_timeout_s``
+    (a loaded machine, a busy controller); only a lost link or a longer stall is a fault.
+    ``settings()``: the driver's current :class:`drivers.ur_settings.URSettings`."""
+
+    def __init__(self, host: str, settings):
+        self.host, self._settings = host, settings
+        self.clock = ClockWatch()
+        self.stalls: list[float] = []  # the data stalls waited out (s; the latest 100)
+
+    @property
+    def settings(self):
+        return self._settings()
+
+    @property
+    def data_timeout_s(self) -> float:
+        return max(0.25, self.settings.stale_timeout_s)
+
+    def await_fresh(self, rx) -> None:
+        """Forget the clock baseline and wait (up to ``stale_timeout_s``) for a packet newer
+        than the one cached before (re)connecting."""
+        self.clock.reset()
+        before = float(rx.getTimestamp())
+        deadline = time.monotonic() + max(self.settings.stale_timeout_s, 0.1)
+        while time.monotonic() < deadline:
+            if rx.isConnected() and float(rx.getTimestamp()) != before:
+                return
+            time.sleep(0.002)
+        raise RobotFault(f"connected to the UR controller at {self.host} but it sends no data "
+                         f"(no RTDE package within {self.settings.stale_timeout_s} s). Check that "
+                         "no other client saturates the controller and that RTDE is enabled.", kind=STALL)
+
+    def check_link(self, rx, ctl, on_lost) -> None:
+        """Raises :class:`RobotFault` (``link_lost``) when the receive link or the control
+        interface ``ctl`` (None: read-only) is gone; ``on_lost()`` first ends the control link
+        when the receive link dropped."""
+        if not rx.isConnected():
+            if ctl is not None:
+                on_lost()
+            raise RobotFault(f"lost the RTDE connection to the UR controller at {self.host}: the "
+                             "values it returns are stale. Check the network and the controller, "
+                             "then reconnect.", kind=LINK_LOST)
+        gone = getattr(ctl, "gone", "")  # the control interface's process ended: why
+        if gone:
+            raise RobotFault(f"lost the control connection to the UR controller at {self.host} ({gone}). "
+                             "Check the network and the controller, then reconnect.", kind=LINK_LOST)
+
+    def fresh_timestamp(self, rx, ctl, on_lost) -> tuple[float, bool]:
+        """The controller time of the latest package, and whether a stall was waited out for it
+        (:meth:`check_link` first)."""
+        self.check_link(rx, ctl, on_lost)
+        ts = float(rx.getTimestamp())
+        lag = self.clock.lag(ts, time.monotonic())
+        if lag <= self.settings.stale_timeout_s:
+            return ts, False
+        return self._wait_out_stall(rx, ts, lag, ctl, on_lost), True
+
+    def _wait_out_stall(self, rx, ts: float, lag: float, ctl, on_lost) -> float:
+        """Waits for a package newer than ``ts`` while the link stays up; its timestamp, or a
+        :class:`RobotFault` (kind ``stall``) after ``stall_timeout_s``."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < self.settings.stall_timeout_s:
+            time.sleep(0.005)
+            self.check_link(rx, ctl, on_lost)  # a drop ends the wait: a lost link, not a stall
+            fresh = float(rx.getTimestamp())
+            if fresh != ts:
+                self.stalls = self.stalls[-99:] + [lag + time.monotonic() - t0]
+                self.clock.lag(fresh, time.monotonic())
+                return fresh
+        raise RobotFault(f"the UR controller at {self.host} sent no fresh data for "
+                         f"{lag + self.settings.stall_timeout_s:.1f} s while the connection stayed up "
+                         f"(stall_timeout_s {self.settings.stall_timeout_s}): the controller or this "
+                         "computer is overloaded, or the network drops packages. Close what loads them, "
+                         "then continue.", kind=STALL)
 
 
 class MoveWatch:
