@@ -325,6 +325,33 @@ def _row(r: dict, cam: str, o: dict, b: dict) -> str:
 RATIOS = ("rep_mm", "rep_deg", "pred_px", "pred_mm")
 
 
+def _one_peer_for_both(methods: dict, cam: str, b: dict) -> tuple[str, float, float] | None:
+    """The OpenCV method nearest both columns' bests at once (repeatability mm, prediction px): its
+    name and its two ratios to those bests, each column's best being a different method in general
+    (the peer the targets compare with is chosen per column: no single method need reach it)."""
+    if not (b.get("rep_mm") and b.get("pred_px")):
+        return None
+    out = []
+    for m, v in methods.items():
+        name = m.split("|", 1)[1]
+        if m.startswith(cam + "|") and not name.startswith("ours") and v.get("rep_mm") and v.get("pred_px"):
+            out.append((name, v["rep_mm"] / b["rep_mm"][1], v["pred_px"] / b["pred_px"][1]))
+    return min(out, key=lambda x: max(x[1], x[2])) if out else None
+
+
+def print_peer_oracle(rows: list[dict]) -> None:
+    """Per set and camera, the one OpenCV method closest to the per-column bests on both."""
+    print("\nthe per-column OpenCV best against one method: set/camera | repeatability best | prediction best | "
+          "the method nearest both: its ratios rep mm / pred px")
+    for r in rows:
+        for cam in sorted({k.split("|")[0] for k in r["methods"]}):
+            b = {f: _best(r["methods"], cam, f) for f in ("rep_mm", "pred_px")}
+            one = _one_peer_for_both(r["methods"], cam, b)
+            if one:
+                print(f"{r['set']}/{cam} | {b['rep_mm'][0]} | {b['pred_px'][0]} | "
+                      f"{one[0]}: {one[1]:.2f} / {one[2]:.2f}")
+
+
 def print_tables(rows: list[dict], variant: str = "ours") -> None:
     print(f"\n{variant}: set/camera | views detected/used/any | rep mm / deg | OpenCV best rep mm / deg | "
           "ratio mm / deg | pred px / mm | OpenCV best pred px / mm | ratio px / mm | d/sig mm / deg | "
@@ -382,6 +409,7 @@ def main(argv=None) -> int:
         print(f"{name}: done in {r['t_total']} s", flush=True)
     for variant in ("ours",) + (("ours, arm exact",) if a.exact_arm else ()) + ((CHOSEN,) if a.choose else ()):
         print_tables(rows, variant)
+    print_peer_oracle(rows)
     print("targets: repeatability ratio <= 1 per set (geometric mean <= 0.8), held-out prediction ratio <= 1, "
           "d/sig 0.5-2, pred/model 0.5-2, detected/any = 1")
     return 0
