@@ -87,6 +87,71 @@ def measure(version: str, seconds: float, tree: str | None = None, priority: boo
             "lag_p99_ms": 1e3 * np.percentile(lag, 99), "lag_max_ms": 1e3 * lag.max()}
 
 
+# ur_rtde 1.6.5's default receive recipe as it asks a 5.x controller (the names the emulator received)
+UR_RTDE_RECIPE = (
+    "timestamp target_q target_qd target_qdd target_current target_moment actual_q actual_qd actual_current "
+    "joint_control_output actual_TCP_pose actual_TCP_speed actual_TCP_force target_TCP_pose target_TCP_speed "
+    "actual_digital_input_bits joint_temperatures actual_execution_time robot_mode joint_mode safety_mode "
+    "actual_tool_accelerometer speed_scaling target_speed_fraction actual_momentum actual_main_voltage "
+    "actual_robot_voltage actual_robot_current actual_joint_voltage actual_digital_output_bits runtime_state "
+    "standard_analog_input0 standard_analog_input1 standard_analog_output0 standard_analog_output1 "
+    "robot_status_bits safety_status_bits ft_raw_wrench payload payload_cog payload_inertia "
+    "output_int_register_2 " + " ".join(f"output_int_register_{i}" for i in range(12, 20)) + " "
+    + " ".join(f"output_double_register_{i}" for i in range(12, 20))).split()
+
+
+def package_cost(n: int = 10000, repeats: int = 5) -> dict[str, float]:
+    """The emulator's Python cost of one data package (us, best of ``repeats`` x ``n``) with
+    ur_rtde's default receive recipe and the simulated arm moving (``--sim``), sent into a socket
+    a child process drains: field by field as before (the values built and every field packed for
+    each package) against today's (:meth:`RTDEServer.cycle_package`: the first client of a cycle,
+    and the second, which finds the cycle's package made)."""
+    import socket
+
+    from hybrid_handeye.drivers.sim.controller import protocol as wire
+    from hybrid_handeye.drivers.sim.controller.server import RTDEServer
+    from hybrid_handeye.drivers.sim.controller.sources import robot_state_source
+    from hybrid_handeye.drivers.sim.robot import SimRobot
+
+    robot = SimRobot({"driver": "sim", "sim": {"realtime": True}})
+    robot.connect()
+    server = RTDEServer(state_source=robot_state_source(robot), dashboard_port=None)
+    types = [wire.OUTPUT_TYPES[name] for name in UR_RTDE_RECIPE]
+    recipe = wire.OutputRecipe(UR_RTDE_RECIPE, types)
+    T = robot.state().T_base_tcp.copy()
+    T[0, 3] += 0.2
+    robot.move_to(T, 0.01, 0.5, asynchronous=True)  # moving for the whole measurement
+    ours, theirs = socket.socketpair()
+    drain = subprocess.Popen(["cat"], stdin=theirs, stdout=subprocess.DEVNULL)
+    theirs.close()
+
+    def field_by_field():
+        values = server.current_values()
+        ours.sendall(wire.pack_fields(types, [values.get(name) for name in UR_RTDE_RECIPE]))
+
+    def first_client():
+        server._cycle = (-1, {}, 0.0, {})  # a new cycle for every package
+        ours.sendall(server.cycle_package(recipe)[0])
+
+    def second_client():
+        ours.sendall(server.cycle_package(recipe)[0])
+
+    ways = {"field by field": field_by_field, "first client of a cycle": first_client,
+            "second client of the cycle": second_client}
+    best = dict.fromkeys(ways, float("inf"))
+    try:
+        for _ in range(repeats):  # interleaved: the machine's load falls on each alike
+            for name, way in ways.items():
+                t0 = time.perf_counter()
+                for _ in range(n):
+                    way()
+                best[name] = min(best[name], 1e6 * (time.perf_counter() - t0) / n)
+    finally:
+        ours.close()
+        drain.wait(10)
+    return best
+
+
 def _sent(sp) -> int:
     return int(sp.command("stats").split()[0].split("=", 1)[1])
 
@@ -114,7 +179,16 @@ def main() -> int:
     p.add_argument("--runs", type=int, default=1, help="runs of each (alternating with --peer)")
     p.add_argument("--priority", action="store_true",
                    help="today's emulator at a controller's priority, as sim-robot runs it (nice -10 if allowed)")
+    p.add_argument("--package-cost", action="store_true",
+                   help="only the Python cost of one data package, at this machine's load (no stream run)")
     args = p.parse_args()
+    if args.package_cost:
+        load = os.getloadavg()[0]
+        cost = package_cost()
+        print(f"one data package, ur_rtde's default recipe ({len(UR_RTDE_RECIPE)} fields), load {load:.1f}:")
+        for name, us in cost.items():
+            print(f"  {name:<28} {us:7.1f} us  ({us / cost['field by field']:.2f}x)")
+        return 0
     print(f"emulated controller {args.version}, {args.seconds:g} s a run, {os.cpu_count()} cores")
     print("  (the driver's stale_timeout_s is 500 ms and ur_rtde drops a link after a 2.5 s gap; "
           "a longer stall is waited out)")

@@ -8,6 +8,7 @@ import socket
 import struct
 import time
 
+import numpy as np
 import pytest
 from hybrid_handeye.drivers.sim import controller as rs
 from hybrid_handeye.drivers.sim import faults
@@ -281,6 +282,92 @@ def test_pack_value_rejects_wrong_vector_length():
     with pytest.raises(ValueError):
         wire.pack_value("VECTOR6D", [1.0, 2.0])
     assert struct.unpack(">3d", wire.pack_value("VECTOR3D", [1, 2, math.pi])) == (1.0, 2.0, math.pi)
+
+
+def _draw(type_name, rng):
+    """A value of an RTDE type as sources give them: Python or numpy numbers, lists or arrays, a
+    float or bool where an integer goes, an int where a double goes, or None (the neutral value)."""
+    fmt = wire.TYPE_FORMATS[type_name]
+    n, code = (int(fmt[:-1]), fmt[-1]) if len(fmt) > 1 else (1, fmt)
+    if rng.random() < 0.1:
+        return None
+    if code == "d":
+        vals = [rng.normal(0, 10) if rng.random() < 0.8 else int(rng.integers(-5, 5)) for _ in range(n)]
+    elif code == "?":
+        vals = [bool(rng.integers(2)) if rng.random() < 0.7 else int(rng.integers(3)) for _ in range(n)]
+    else:
+        hi = {"B": 255, "i": 2**31 - 1, "I": 2**32 - 1, "Q": 2**64 - 1}[code]
+        lo = -(2**31) if code == "i" else 0
+        vals = [int(rng.integers(lo, hi, endpoint=True, dtype=np.uint64 if code == "Q" else np.int64))
+                for _ in range(n)]
+        kind = rng.random()
+        if kind < 0.2:
+            vals = [float(v % 1000) + 0.7 for v in vals]  # a float where an integer goes: truncated
+        elif kind < 0.3:
+            vals = [bool(v % 2) for v in vals]
+    if n == 1:
+        return vals[0]
+    return np.array(vals) if rng.random() < 0.3 else vals
+
+
+def test_an_output_recipes_one_struct_packs_the_bytes_field_by_field_packing_does():
+    """Every output type, and a recipe of every output variable, packed in the recipe's one
+    precompiled struct gives the field-by-field packing's bytes, byte for byte."""
+    rng = np.random.default_rng(5)
+    each_type = {f"field_{t}": t for t in wire.TYPE_FORMATS}  # VECTOR6UINT32 too, which no output has
+    recipes = [{n: t} for n, t in each_type.items()] + [each_type, wire.OUTPUT_TYPES]
+    for recipe_types in recipes:
+        names, types = list(recipe_types), list(recipe_types.values())
+        recipe = wire.OutputRecipe(names, types)
+        for _ in range(40):
+            values = {n: _draw(t, rng) for n, t in zip(names, types)}
+            if rng.random() < 0.2:
+                values.pop(names[0])  # a variable the state does not give: its neutral value
+            expected = wire.pack_fields(types, [values.get(n) for n in names])
+            assert recipe.pack(values) == expected
+            assert struct.unpack_from(">HBB", expected) == (len(expected), wire.DATA_PACKAGE, 1)
+            decoded = wire.unpack_fields(types, expected[4:])
+            assert len(decoded) == len(names)
+
+
+def test_an_output_recipe_refuses_what_field_by_field_packing_refuses():
+    recipe = wire.OutputRecipe(["actual_q", "payload_cog"], ["VECTOR6D", "VECTOR3D"])
+    with pytest.raises(ValueError):  # 7 + 2 values: the right count, the wrong vectors
+        recipe.pack({"actual_q": [0.0] * 7, "payload_cog": [0.0] * 2})
+    with pytest.raises(struct.error):
+        wire.OutputRecipe(["robot_mode"], ["INT32"]).pack({"robot_mode": 2**31})
+
+
+def test_the_stream_reads_the_values_once_a_cycle_for_every_client_and_recipe():
+    calls = []
+
+    def source():
+        calls.append(1)
+        return {"timestamp": 0.002 * len(calls), "actual_q": [0.1 * len(calls)] * 6}
+
+    server = rs.RTDEServer(state_source=source, controller_version=(5, 11, 1, 0))  # not started
+    cycle = [7]
+    server.cycle = lambda now=None: cycle[0]
+    receive = wire.OutputRecipe(["timestamp", "actual_q"], ["DOUBLE", "VECTOR6D"])
+    control = wire.OutputRecipe(["timestamp", "robot_mode"], ["DOUBLE", "INT32"])
+    first, stamp = server.cycle_package(receive)
+    assert server.cycle_package(receive) == (first, stamp)  # the other client of the cycle
+    other, other_stamp = server.cycle_package(control)
+    assert len(calls) == 1 and other_stamp == stamp == 0.002
+    assert wire.unpack_fields(["DOUBLE", "INT32"], other[4:]) == [0.002, faults.ROBOT_MODE_RUNNING]
+    cycle[0] = 8
+    nxt, stamp = server.cycle_package(receive)
+    assert len(calls) == 2 and stamp == 0.004
+    assert wire.unpack_fields(["DOUBLE", "VECTOR6D"], nxt[4:]) == [0.004, pytest.approx([0.2] * 6)]
+
+
+def test_a_streams_slots_are_on_the_controllers_cycle_grid():
+    server = rs.RTDEServer(controller_version=(3, 15, 7, 0))  # a CB3: 8 ms cycles
+    k = server.cycle()
+    start = server.cycle_start(k)
+    assert start <= time.monotonic() and server.cycle(start + 0.004) == k
+    assert server.cycle_start(k + 1) - start == pytest.approx(0.008)
+    assert server.cycle(server.cycle_start(k + 3)) == k + 3
 
 
 def test_real_client_sees_a_state_source_consistent_with_its_timestamps():

@@ -26,15 +26,20 @@ class CycleTable:
         self.kin, self.read, self.rng = kin, read, rng
         self._key: tuple | None = None
         self._k0 = 0
-        self._rows: list[dict] = []
+        self._rows: tuple = (np.zeros(0),) * 5  # the chunk's times, joints, joint speeds, poses, twists
 
     def values(self, now: float, motion, q_rest: np.ndarray) -> dict:
         """The values at the latest cycle at or before ``now`` (its time is ``timestamp``)."""
         k = math.floor(now / CYCLE_S + 1e-9)
         key = ("rest", q_rest.tobytes()) if motion is None else (id(motion), motion.t0, motion.rate, motion.tau0)
-        if key != self._key or not self._k0 <= k < self._k0 + len(self._rows):
+        if key != self._key or not self._k0 <= k < self._k0 + len(self._rows[0]):
             self._fill(key, k, motion, q_rest)
-        return dict(self._rows[k - self._k0])
+        ts, qs, qd, poses, twist = self._rows
+        i = k - self._k0
+        q, v, pose, speed = qs[i].tolist(), qd[i].tolist(), poses[i].tolist(), twist[i].tolist()
+        return {"timestamp": float(ts[i]), "actual_q": q, "actual_qd": v, "actual_TCP_pose": pose,
+                "actual_TCP_speed": speed, "target_q": q, "target_qd": v, "target_TCP_pose": pose,
+                "target_TCP_speed": speed}
 
     def _fill(self, key: tuple, k0: int, motion, q_rest: np.ndarray) -> None:
         ts = (k0 + np.arange(CHUNK)) * CYCLE_S
@@ -52,12 +57,7 @@ class CycleTable:
             twist = np.concatenate([Tb[:, :3, 3] - Ta[:, :3, 3], turn], axis=1) / (2 * DT_S)
         read = self.read(np.array(Ts), self.rng)  # one reading per cycle
         poses = np.concatenate([read[:, :3, 3], tf.log_so3(read[:, :3, :3])], axis=1)
-        self._rows = []
-        for i, t in enumerate(ts):
-            q, v, pose, speed = qs[i].tolist(), qd[i].tolist(), poses[i].tolist(), twist[i].tolist()
-            self._rows.append({"timestamp": float(t), "actual_q": q, "actual_qd": v, "actual_TCP_pose": pose,
-                               "actual_TCP_speed": speed, "target_q": q, "target_qd": v,
-                               "target_TCP_pose": pose, "target_TCP_speed": speed})
+        self._rows = (ts, qs, qd, poses, twist)  # a row's values are built when it is asked for
         self._key, self._k0 = key, k0
 
 

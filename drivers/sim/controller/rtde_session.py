@@ -20,9 +20,8 @@ from hybrid_handeye.drivers.sim.controller.protocol import (
     INPUT_TYPES,
     OUTPUT_TYPES,
     REQUEST_PROTOCOL_VERSION,
+    OutputRecipe,
     message,
-    neutral_value,
-    pack_value,
     unpack_fields,
 )
 
@@ -41,6 +40,7 @@ class RTDESession:
         self.buf = b""
         self.outputs: list[str] = []
         self.output_types: list[str] = []
+        self.recipe: OutputRecipe | None = None  # the accepted output recipe's packing
         self.input_recipes: dict[int, tuple[list[str], list[str]]] = {}
         self.streaming = False
         self.period = 1.0 / server.max_frequency
@@ -116,6 +116,7 @@ class RTDESession:
             accepted = "NOT_FOUND" not in types and frequency <= self.server.max_frequency
             if accepted:
                 self.outputs, self.output_types = names, types
+                self.recipe = OutputRecipe(names, types)
                 self.period = 1.0 / (frequency if frequency > 0 else self.server.max_frequency)
             recipe = 1 if accepted else 0
             self.conn.sendall(message(msg_type, struct.pack(">B", recipe) + ",".join(types).encode()))
@@ -138,7 +139,8 @@ class RTDESession:
         elif msg_type == CONTROL_PACKAGE_START:
             ok = bool(self.outputs) or bool(self.input_recipes)
             self.streaming = bool(self.outputs)
-            self.next_send = time.monotonic()
+            # the slots on the controller's cycle grid: every stream sends at a cycle's start
+            self.next_send = self.server.cycle_start(self.server.cycle() + 1)
             self.server.add_stream(self, self.streaming)
             self.conn.sendall(message(msg_type, struct.pack(">B", 1 if ok else 0)))
         elif msg_type == CONTROL_PACKAGE_PAUSE:
@@ -160,15 +162,10 @@ class RTDESession:
     def _data_package(self) -> tuple[bytes | None, float]:
         """The next data package and its timestamp; no package once the connection's generation
         is over (a drop: not even one more package after it)."""
-        values = self.server.current_values()
-        stamp = float(values.get("timestamp", 0.0))
+        package, stamp = self.server.cycle_package(self.recipe)
         if not self.server.serving(self.generation):
             return None, stamp
-        parts = [struct.pack(">B", 1)]
-        for name, t in zip(self.outputs, self.output_types):
-            v = values.get(name)
-            parts.append(pack_value(t, neutral_value(t) if v is None else v))
-        return message(DATA_PACKAGE, b"".join(parts)), stamp
+        return package, stamp
 
 
 

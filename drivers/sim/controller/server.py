@@ -5,6 +5,7 @@ background threads with bounded loops; the robot and runtime modes, the control 
 
 from __future__ import annotations
 
+import math
 import select
 import socket
 import threading
@@ -15,7 +16,7 @@ from dataclasses import dataclass
 from hybrid_handeye.drivers.sim.controller import dashboard
 from hybrid_handeye.drivers.sim.controller.modes import RobotModes
 from hybrid_handeye.drivers.sim.controller.program import ControlProgram
-from hybrid_handeye.drivers.sim.controller.protocol import DASHBOARD_PORT, RTDE_PORT
+from hybrid_handeye.drivers.sim.controller.protocol import DASHBOARD_PORT, RTDE_PORT, OutputRecipe
 from hybrid_handeye.drivers.sim.controller.rtde_session import MAX_LOOP_WAIT_S, RTDESession
 from hybrid_handeye.drivers.sim.controller.script import recognise
 from hybrid_handeye.drivers.sim.controller.sources import StaticState
@@ -111,7 +112,8 @@ class RTDEServer:
         self._threads: list[threading.Thread] = []
         self._listeners: list[socket.socket] = []
         self._t0 = time.monotonic()
-        self._source_cache: tuple[float, dict] = (-1.0, {})
+        self._cycle_lock = threading.Lock()
+        self._cycle: tuple[int, dict, float, dict] = (-1, {}, 0.0, {})  # cycle, values, stamp, packages
 
     # -- lifecycle ---------------------------------------------------------------------------
     def start(self, bind_retry_s: float = 0.0) -> RTDEServer:
@@ -307,7 +309,7 @@ class RTDEServer:
         program = self.program
         # the program's answers first: a package saying a command is done shows the state after it
         registers = program.outputs() if program is not None else {}
-        values.update(self._source_values())
+        values.update(self.state_source() or {})
         if "actual_q" in values and "target_q" not in values:
             values["target_q"] = values["actual_q"]
         if "actual_TCP_pose" in values and "target_TCP_pose" not in values:
@@ -325,15 +327,28 @@ class RTDEServer:
         values.update(registers)
         return values
 
-    def _source_values(self) -> dict:
-        """The state source's values, computed at most once per controller cycle however many
-        clients stream (the simulated arm's state costs milliseconds of Python on a loaded machine)."""
-        now = time.monotonic()
-        t, values = self._source_cache
-        if now - t >= 0.5 / self.max_frequency:
-            values = self.state_source() or {}
-            self._source_cache = (now, values)
-        return dict(values)
+    def cycle(self, now: float | None = None) -> int:
+        """The controller cycle (1 / max_frequency long, counted from the start) ``now`` falls in."""
+        return math.floor(((time.monotonic() if now is None else now) - self._t0) * self.max_frequency + 1e-9)
+
+    def cycle_start(self, k: int) -> float:
+        """When cycle ``k`` begins (host monotonic seconds): every stream's slots are on this grid."""
+        return self._t0 + k / self.max_frequency
+
+    def cycle_package(self, recipe: OutputRecipe) -> tuple[bytes, float]:
+        """This cycle's data package for ``recipe`` and its timestamp: the values read once per
+        controller cycle (:meth:`current_values`) and each recipe packed once, however many
+        clients stream (both clients of a session ask for the same cycle)."""
+        k = self.cycle()
+        with self._cycle_lock:
+            if self._cycle[0] != k:
+                values = self.current_values()
+                self._cycle = (k, values, float(values.get("timestamp", 0.0)), {})
+            _, values, stamp, packed = self._cycle
+            package = packed.get(recipe.names)
+            if package is None:
+                package = packed[recipe.names] = recipe.pack(values)
+        return package, stamp
 
     # -- internals ---------------------------------------------------------------------------
     def _listen(self, port: int) -> socket.socket:
