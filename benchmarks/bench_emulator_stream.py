@@ -8,6 +8,8 @@ driver sees), and the machine's load average. A report, not a test: exits 0.
 
     .venv/bin/python benchmarks/bench_emulator_stream.py               # 5.11 (500 Hz), 15 s
     .venv/bin/python benchmarks/bench_emulator_stream.py --version 3.15.8 --seconds 10
+    .venv/bin/python benchmarks/bench_emulator_stream.py --busy 2 --runs 2 --floor [--priority]   # the issue's load
+    .venv/bin/python benchmarks/bench_emulator_stream.py --package-cost   # one package's Python cost
 """
 
 from __future__ import annotations
@@ -152,6 +154,66 @@ def package_cost(n: int = 10000, repeats: int = 5) -> dict[str, float]:
     return best
 
 
+def floor_rate(seconds: float, priority: bool, clients: int = 2, frequency: float = 500.0) -> float:
+    """What the machine lets any stream reach: a process of its own doing nothing but sending a
+    precomputed package to each of ``clients`` loopback TCP connections (a child process drains
+    each), a thread per connection as the emulator has, on the same cycle grid, late slots skipped
+    as the emulator does, at the same priority. Returns the packages sent per second; the
+    emulator's rate over this is what its own code costs."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    ours, theirs = ctx.Pipe()
+    proc = ctx.Process(target=_send_on_the_grid, args=(theirs, seconds, priority, clients, frequency))
+    proc.start()
+    try:
+        return float(ours.recv())
+    finally:
+        proc.join(30)
+
+
+def _send_on_the_grid(pipe, seconds: float, priority: bool, clients: int, frequency: float) -> None:
+    import socket
+    import threading
+
+    from hybrid_handeye.drivers.sim.controller.process import controller_priority
+    from hybrid_handeye.drivers.sim.controller.rtde_session import _next_slot
+
+    if priority:
+        controller_priority()  # this thread and those it starts
+    listener = socket.create_server(("127.0.0.1", 0))  # TCP on loopback, as the emulator's clients
+    pairs = []
+    for _ in range(clients):
+        client = socket.create_connection(listener.getsockname())
+        conn, _ = listener.accept()
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        pairs.append((conn, client))
+    listener.close()
+    drains = [subprocess.Popen(["cat"], stdin=b, stdout=subprocess.DEVNULL) for _, b in pairs]
+    package, period, sent = bytes(700), 1.0 / frequency, [0] * clients
+    t0 = time.monotonic()
+
+    def stream(i: int) -> None:
+        slot = t0
+        while slot < t0 + seconds:
+            time.sleep(max(0.0, slot - time.monotonic()))
+            pairs[i][0].sendall(package)
+            sent[i] += 1
+            slot = _next_slot(slot, period, time.monotonic())
+
+    threads = [threading.Thread(target=stream, args=(i,)) for i in range(clients)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    pipe.send(sum(sent) / (time.monotonic() - t0))
+    for a, b in pairs:
+        a.close()
+        b.close()
+    for d in drains:
+        d.wait(10)
+
+
 def _sent(sp) -> int:
     return int(sp.command("stats").split()[0].split("=", 1)[1])
 
@@ -178,7 +240,13 @@ def main() -> int:
     p.add_argument("--peer", metavar="REV", help="alternate runs with the emulator of this git revision")
     p.add_argument("--runs", type=int, default=1, help="runs of each (alternating with --peer)")
     p.add_argument("--priority", action="store_true",
-                   help="today's emulator at a controller's priority, as sim-robot runs it (nice -10 if allowed)")
+                   help="the emulator at a controller's priority, as sim-robot runs it (nice -10 if allowed); "
+                        "a --peer too if it knows the option")
+    p.add_argument("--floor", action="store_true",
+                   help="after each run, a bare sender in its own process on the same grid and priority: "
+                        "what this machine lets any stream reach")
+    p.add_argument("--busy", type=int, default=0,
+                   help="CPU-bound busy processes (issue 19's load: one per core) during the runs, killed by PID")
     p.add_argument("--package-cost", action="store_true",
                    help="only the Python cost of one data package, at this machine's load (no stream run)")
     args = p.parse_args()
@@ -189,24 +257,45 @@ def main() -> int:
         for name, us in cost.items():
             print(f"  {name:<28} {us:7.1f} us  ({us / cost['field by field']:.2f}x)")
         return 0
-    print(f"emulated controller {args.version}, {args.seconds:g} s a run, {os.cpu_count()} cores")
+    from benchmarks.bench_emulated_session import busy_processes
+
+    busy = busy_processes(args.busy)
+    try:
+        return _runs(args)
+    finally:
+        for proc in busy:
+            proc.kill()
+            proc.wait()
+
+
+def _runs(args) -> int:
+    print(f"emulated controller {args.version}, {args.seconds:g} s a run, {os.cpu_count()} cores, "
+          f"{args.busy} busy processes{', sim-robot priority' if args.priority else ''}")
     print("  (the driver's stale_timeout_s is 500 ms and ur_rtde drops a link after a 2.5 s gap; "
           "a longer stall is waited out)")
     results: dict[str, list[dict]] = {"now": [], "peer": []}
     with tempfile.TemporaryDirectory() as tmp:
         tree = _peer_tree(args.peer, tmp) if args.peer else None
+        # a peer that can ask for the priority (since 2026-12-25) runs at it too; an older one cannot
+        peer_priority = bool(tree) and "controller_priority" in (
+            Path(tree) / "hybrid_handeye/drivers/sim/controller/process.py").read_text()
         for _ in range(args.runs):
             for name, where in (("peer", tree), ("now", None)) if tree else (("now", None),):
                 load = os.getloadavg()[0]
                 label = name if name == "now" else args.peer[:8]
                 try:
-                    r = measure(args.version, args.seconds, where, args.priority and name == "now")
+                    r = measure(args.version, args.seconds, where, args.priority and (name == "now" or peer_priority))
                 except Exception as exc:  # noqa: BLE001 - a run the loaded machine broke is a result too
                     print(f"  {label:<10} failed at load {load:.1f}: {str(exc)[:150]}", flush=True)
                     continue
                 r["load"] = load
                 results[name].append(r)
                 print(_row(label, r), flush=True)
+                if args.floor and name == "now":
+                    floor = floor_rate(args.seconds, args.priority, frequency=r["asked"] / 2)
+                    print(f"  {'floor':<10} {floor:7.0f} /s of {r['asked']:.0f} ({floor / r['asked']:.2f})   a bare "
+                          f"sender in its own process; the emulator reached {r['sent'] / floor:.2f}x of it   "
+                          f"load {os.getloadavg()[0]:.1f}", flush=True)
     if tree and results["now"] and results["peer"]:
         med = {k: {m: float(np.median([r[m] for r in v])) for m in v[0]} for k, v in results.items()}
         print(f"  medians now / {args.peer[:8]}: packages {med['now']['sent'] / med['peer']['sent']:.2f}x, "
