@@ -174,7 +174,8 @@ def pack_fields(types, values, recipe_id: int = 1) -> bytes:
 class OutputRecipe:
     """An accepted output recipe's data package in one precompiled :class:`struct.Struct` (header,
     recipe id and every field, vectors flattened): :meth:`pack` gives the bytes :func:`pack_fields`
-    does, in a tenth of its time (a 500 Hz stream packs ~55 fields 1000 times a second)."""
+    does, in a seventh of its time (9 against 65 us for ur_rtde's default 58 fields, which a 5.x
+    controller's two clients ask for at 500 Hz)."""
 
     def __init__(self, names, types, recipe_id: int = 1):
         self.names, self.types, self.recipe_id = tuple(names), tuple(types), recipe_id
