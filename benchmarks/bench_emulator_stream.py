@@ -8,7 +8,7 @@ driver sees), and the machine's load average. A report, not a test: exits 0.
 
     .venv/bin/python benchmarks/bench_emulator_stream.py               # 5.11 (500 Hz), 15 s
     .venv/bin/python benchmarks/bench_emulator_stream.py --version 3.15.8 --seconds 10
-    .venv/bin/python benchmarks/bench_emulator_stream.py --busy 2 --runs 2 --floor [--priority]   # the issue's load
+    .venv/bin/python benchmarks/bench_emulator_stream.py --busy 2 --runs 2 --bare [--priority]   # the issue's load
     .venv/bin/python benchmarks/bench_emulator_stream.py --package-cost   # one package's Python cost
 """
 
@@ -154,7 +154,7 @@ def package_cost(n: int = 10000, repeats: int = 5) -> dict[str, float]:
     return best
 
 
-def floor_rate(seconds: float, priority: bool, clients: int = 2, frequency: float = 500.0) -> float:
+def bare_rate(seconds: float, priority: bool, clients: int = 2, frequency: float = 500.0) -> float:
     """What the machine lets any stream reach: a process of its own doing nothing but sending a
     precomputed package to each of ``clients`` loopback TCP connections (a child process drains
     each), a thread per connection as the emulator has, on the same cycle grid, late slots skipped
@@ -242,7 +242,7 @@ def main() -> int:
     p.add_argument("--priority", action="store_true",
                    help="the emulator at a controller's priority, as sim-robot runs it (nice -10 if allowed); "
                         "a --peer too if it knows the option")
-    p.add_argument("--floor", action="store_true",
+    p.add_argument("--bare", action="store_true",
                    help="after each run, a bare sender in its own process on the same grid and priority: "
                         "what this machine lets any stream reach")
     p.add_argument("--busy", type=int, default=0,
@@ -291,10 +291,10 @@ def _runs(args) -> int:
                 r["load"] = load
                 results[name].append(r)
                 print(_row(label, r), flush=True)
-                if args.floor and name == "now":
-                    floor = floor_rate(args.seconds, args.priority, frequency=r["asked"] / 2)
-                    print(f"  {'floor':<10} {floor:7.0f} /s of {r['asked']:.0f} ({floor / r['asked']:.2f})   a bare "
-                          f"sender in its own process; the emulator reached {r['sent'] / floor:.2f}x of it   "
+                if args.bare and name == "now":
+                    bare = bare_rate(args.seconds, args.priority, frequency=r["asked"] / 2)
+                    print(f"  {'bare':<10} {bare:7.0f} /s of {r['asked']:.0f} ({bare / r['asked']:.2f})   a bare "
+                          f"sender in its own process; the emulator reached {r['sent'] / bare:.2f}x of it   "
                           f"load {os.getloadavg()[0]:.1f}", flush=True)
     if tree and results["now"] and results["peer"]:
         med = {k: {m: float(np.median([r[m] for r in v])) for m in v[0]} for k, v in results.items()}
