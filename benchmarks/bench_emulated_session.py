@@ -62,8 +62,13 @@ class Terminal:
             return "\n"
 
 
+# CPU-bound in Python like ``while True: pass``, and it ends once the benchmark that started it
+# is gone (a benchmark killed before its own clean-up must not leave the load running)
+BUSY_LOOP = "import os\np = os.getppid()\nwhile os.getppid() == p:\n    for _ in range(200000):\n        pass\n"
+
+
 def busy_processes(n: int) -> list[subprocess.Popen]:
-    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+    return [subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) for _ in range(n)]
 
 
 def targets(sp) -> list[tuple[bool, np.ndarray]]:
