@@ -298,9 +298,21 @@ def find_sets(a) -> list[tuple[str, Path | None]]:
     return uniq
 
 
+def _cameras(row: dict) -> list[str]:
+    """The cameras a set's row has numbers for (its ``methods`` keys are ``camera|method``)."""
+    return sorted({k.split("|")[0] for k in row["methods"]})
+
+
+def _peers(methods: dict, cam: str):
+    """``(name, numbers)`` of every OpenCV method measured on camera ``cam`` (ours left out)."""
+    for m, v in methods.items():
+        c, name = m.split("|", 1)
+        if c == cam and not name.startswith("ours"):
+            yield name, v
+
+
 def _best(methods: dict, cam: str, field: str) -> tuple[str, float] | None:
-    vals = [(m.split("|", 1)[1], v[field]) for m, v in methods.items()
-            if m.startswith(cam + "|") and not m.split("|", 1)[1].startswith("ours") and v.get(field) is not None]
+    vals = [(name, v[field]) for name, v in _peers(methods, cam) if v.get(field) is not None]
     return min(vals, key=lambda x: x[1]) if vals else None
 
 
@@ -331,11 +343,8 @@ def _one_peer_for_both(methods: dict, cam: str, b: dict) -> tuple[str, float, fl
     (the peer the targets compare with is chosen per column: no single method need reach it)."""
     if not (b.get("rep_mm") and b.get("pred_px")):
         return None
-    out = []
-    for m, v in methods.items():
-        name = m.split("|", 1)[1]
-        if m.startswith(cam + "|") and not name.startswith("ours") and v.get("rep_mm") and v.get("pred_px"):
-            out.append((name, v["rep_mm"] / b["rep_mm"][1], v["pred_px"] / b["pred_px"][1]))
+    out = [(name, v["rep_mm"] / b["rep_mm"][1], v["pred_px"] / b["pred_px"][1])
+           for name, v in _peers(methods, cam) if v.get("rep_mm") and v.get("pred_px")]
     return min(out, key=lambda x: max(x[1], x[2])) if out else None
 
 
@@ -344,7 +353,7 @@ def print_peer_oracle(rows: list[dict]) -> None:
     print("\nthe per-column OpenCV best against one method: set/camera | repeatability best | prediction best | "
           "the method nearest both: its ratios rep mm / pred px")
     for r in rows:
-        for cam in sorted({k.split("|")[0] for k in r["methods"]}):
+        for cam in _cameras(r):
             b = {f: _best(r["methods"], cam, f) for f in ("rep_mm", "pred_px")}
             one = _one_peer_for_both(r["methods"], cam, b)
             if one:
@@ -358,7 +367,7 @@ def print_tables(rows: list[dict], variant: str = "ours") -> None:
           "pred/model | LOGO px / OpenCV")
     ratios: dict[str, list[float]] = {f: [] for f in RATIOS}
     for r in rows:
-        for cam in sorted({k.split("|")[0] for k in r["methods"]}):
+        for cam in _cameras(r):
             o = r["methods"].get(f"{cam}|{variant}", {})
             if not o:
                 continue
