@@ -39,7 +39,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--handeye-method", default=None,
                         choices=("park", "tsai", "horaud", "andreff", "daniilidis"),
                         help="OpenCV AX=XB method used by --method two-step (default park)")
-    img = parser.add_argument_group("image-level options (.mcap recordings and capture folders)")
+    _add_image_options(parser.add_argument_group("image-level options (.mcap recordings and capture folders)"))
+    bag_options.add_arguments(parser)  # ROS 2 bags as INPUT (docs/ROS2.md)
+
+
+def _add_image_options(img) -> None:
     img.add_argument("--refine-intrinsics", action="store_true",
                      help="also refine fx, fy, cx, cy and k1..k3 of every camera (needs many varied views)")
     img.add_argument("--board-mount", choices=("static", "tool"), default=None,
@@ -73,6 +77,10 @@ def add_arguments(parser) -> None:
                           "prediction of the samples it left out), exact "
                           "(= --no-robot-error), errors-in-variables (default: each arm pose an observation) or "
                           "smooth (beside that, an error field smooth over the workspace, no joints needed)")
+    img.add_argument("--arm-noise", choices=("auto", "pooled", "per-axis"), default=None,
+                     help="the arm's noise levels with errors in variables: one for translation and one for "
+                          "rotation (pooled), one per tool axis (per-axis), or auto (default: one per kind until "
+                          "the data tell its tool axes apart)")
     img.add_argument("--kinematics", choices=("auto", "estimate", "consider", "off"), default=None,
                      help="the robot's kinematic error, from the recorded joints: estimate small DH corrections "
                           "(prior: robot.kinematic_accuracy), consider (only widen the 1-sigma by it), off, or auto "
@@ -91,7 +99,6 @@ def add_arguments(parser) -> None:
                      help="which samples --validate holds out (default 0; the same seed picks the same samples)")
     img.add_argument("--outlier-factor", type=float, default=None, metavar="F",
                      help="flag views whose RMS exceeds F times the median view RMS (default 3)")
-    bag_options.add_arguments(parser)  # ROS 2 bags as INPUT (docs/ROS2.md)
 
 
 def run(args) -> int:
@@ -154,7 +161,7 @@ def _solve_into(path: Path, suffix: str, out_dir: Path, args, options, guess):
 IMAGE_OPTIONS = ("refine_intrinsics", "board_mount", "workers", "detector_param", "use_recorded_detections",
                  "use_rejected_views", "min_corners", "loss", "loss_scale_px", "no_board_scale_check",
                  "outlier_factor", "estimate_board_scale", "no_robot_error", "no_empirical_sigma", "kinematics",
-                 "validate", "validate_seed", "arm_model", "no_cache")
+                 "validate", "validate_seed", "arm_model", "arm_noise", "no_cache")
 
 
 def refuse_image_options(args, path: Path) -> None:

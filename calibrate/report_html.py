@@ -223,6 +223,10 @@ def _noise_section(data: ReportData) -> Section | None:
                 "adjustment). Tenths of a millimetre or hundredths of a degree and more: the arm's poses carry "
                 "error the images see (its kinematics, reading noise), and the answer and its 1-sigma account "
                 "for it.")
+        levels = nz.get("robot_levels")
+        if levels:
+            text += (f" The arm's levels: translation {levels['translation']}, rotation {levels['rotation']} "
+                     "(one level per kind unless the data tell the tool axes apart).")
     else:
         text = ("Estimated from the data: the scatter of the detected corners about the solution. The arm's "
                 "reported poses were taken as exact (robot error not modelled), so the 1-sigma leaves the "

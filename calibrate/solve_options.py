@@ -53,7 +53,7 @@ class SolveOptions:
         arm_model = "exact" if getattr(args, "no_robot_error", False) else getattr(args, "arm_model", None)
         arm_model = arm_model or cls.arm_model
         bundle = BundleOptions(**given("board_mount", "refine_intrinsics", "loss", "loss_scale_px", "outlier_factor",
-                                       "kinematics"),
+                                       "kinematics", "arm_noise"),
                                check_board_scale=not getattr(args, "no_board_scale_check", False),
                                estimate_board_scale=bool(getattr(args, "estimate_board_scale", False)),
                                robot_error=arm_model != "exact", pose_field=arm_model == "smooth",

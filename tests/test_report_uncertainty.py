@@ -83,6 +83,8 @@ def test_report_shows_the_estimated_noise_levels(solved):
     assert rows[2][1] == f"{nz['robot_rotation_deg']:.5f} deg"
     assert nz["robot_translation_mm"] > 0.01  # the arm's 0.5 mm error is seen, not 0
     assert "variance components" in sec and "arm's reported pose" in sec
+    lv = nz["robot_levels"]
+    assert f"translation {lv['translation']}, rotation {lv['rotation']}" in sec
     assert "## Noise levels" in md
 
 

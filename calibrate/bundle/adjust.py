@@ -252,10 +252,7 @@ def _adjust(dataset, opts: BundleOptions, initial, factor: float = 1.0, progress
 def _noise_estimate(prob, sigma_px: float) -> NoiseEstimate:
     if not prob.eiv:
         return NoiseEstimate(pixel_px=sigma_px)
-    nz = prob.noise
-    return NoiseEstimate(pixel_px=sigma_px,
-                         robot_translation_mm_tool_xyz=tuple(float(v * 1e3) for v in nz.robot_translation_m),
-                         robot_rotation_deg_tool_xyz=tuple(float(np.degrees(v)) for v in nz.robot_rotation_rad))
+    return prob.noise.estimate(sigma_px)
 
 
 def _result(dataset, opts, rounds: Rounds, checked: Checked, unc: Uncertainty, kin: KinematicShare,

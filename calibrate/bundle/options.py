@@ -9,6 +9,10 @@ from hybrid_handeye.calibrate.errors import CalibrationInputError
 from hybrid_handeye.calibrate.lsq import LOSSES
 
 BOARD_MOUNTS = ("static", "tool")
+# the arm's noise levels: one for translation and one for rotation (pooled over the tool axes), one
+# per tool axis (six variance components, themselves noisy from a few tens of samples), or per kind
+# pooled unless the data reject it (auto: calibrate/bundle/noise.py pool_axes)
+ARM_NOISE = ("auto", "pooled", "per-axis")
 N_REFINED_DIST = 5  # k1 k2 p1 p2 k3 are refined; higher-order terms stay as given
 # board size vs the arm's motion (relative; 1 % is ~4 mm at 0.4 m from the board): a warning above
 # SCALE_WARNING and 5 sigma; exit 2 only beyond SCALE_EXPLAINED_Z times what the robot's error and the
@@ -51,6 +55,7 @@ class BundleOptions:
     # errors in variables: each T_base_tcp is an observation with its own noise (a 6-dof correction per
     # sample), the noise levels (pixels, robot translation and rotation) estimated from the data
     robot_error: bool = True
+    arm_noise: str = "auto"  # auto | pooled | per-axis (ARM_NOISE)
     # estimate the board's scale factor (with its sigma) instead of trusting board.square_length_m
     estimate_board_scale: bool = False
     # beside the model's 1-sigma, an empirical one (jackknife over groups, or over blocks of samples)
@@ -69,6 +74,8 @@ class BundleOptions:
                                         "(static: the board stands still in each group; tool: the tool holds it).")
         if self.loss not in LOSSES:
             raise CalibrationInputError(f"loss {self.loss!r} is not one of {', '.join(LOSSES)}.")
+        if self.arm_noise not in ARM_NOISE:
+            raise CalibrationInputError(f"arm noise {self.arm_noise!r} is not one of {', '.join(ARM_NOISE)}.")
         if self.kinematics not in KINEMATICS_MODES:
             raise CalibrationInputError(f"kinematics {self.kinematics!r} is not one of {', '.join(KINEMATICS_MODES)}.")
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 from hybrid_handeye import transforms as tf
-from hybrid_handeye.calibrate.bundle.noise import NoiseLevels
+from hybrid_handeye.calibrate.bundle.noise import NoiseLevels, bartlett_p, pool_axes
 
 
 def _cross_rows(J: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -103,11 +103,12 @@ class ArmPoseTerms:
         return (self.noise.pixel_px / self.noise.robot) ** 2
 
     def variance_components(self):
-        """Re-estimated NoiseLevels (the pixels' and the robot's per tool axis; the kinematic
-        scale kept) from the residuals of the last :meth:`covariance`: each component's weighted
-        square sum over its redundancy ``n_k - tr(H^-1 N_k)`` (Helmert / Foerstner variance
-        components); a component with less than one degree of freedom keeps its value (None: nothing
-        to estimate)."""
+        """Re-estimated NoiseLevels (the pixels' and the robot's, per tool axis or pooled over the
+        axes of each kind as ``noise.pooled`` says: noise.pool_axes; the kinematic scale kept)
+        from the residuals of the last :meth:`covariance`: each component's weighted square sum
+        over its redundancy ``n_k - tr(H^-1 N_k)`` (Helmert / Foerstner variance components); a
+        component with less than one degree of freedom keeps its value (None: nothing to
+        estimate)."""
         if not self.tcp_samples or getattr(self, "_vc", None) is None:
             return None
         Cb, ss_px, n_px = self._vc
@@ -116,13 +117,15 @@ class ArmPoseTerms:
         Jp = np.array([self.prior_jacobian(j) for j in range(len(self.tcp_samples))])
         u = pw * np.sum(np.diagonal(Jp @ Cb @ np.swapaxes(Jp, 1, 2), axis1=1, axis2=2), axis=0)  # (6,)
         S = len(self.tcp_samples)
-        red = S - u
+        ss, red = np.sum(pr ** 2, axis=0), S - u
         red_px = n_px - (self.n_params - float(u.sum()))
         share = 1 - u / S  # the pixels' share of each component's information
+        self.arm_bartlett_p = (bartlett_p(ss[:3], red[:3]), bartlett_p(ss[3:], red[3:]))  # per tool axis
+        ss, red, share = pool_axes(ss, red, share, self.noise.pooled)
         self.vc_share = (1.0, share[:3], share[3:])
-        sig = np.where(red >= 1, np.sqrt(np.sum(pr ** 2, axis=0) / np.maximum(red, 1e-12)), self.noise.robot)
+        sig = np.where(red >= 1, np.sqrt(ss / np.maximum(red, 1e-12)), self.noise.robot)
         sp = float(np.sqrt(ss_px / red_px)) if red_px >= 1 else self.noise.pixel_px
-        return NoiseLevels(sp, sig[:3], sig[3:], self.noise.kinematic_scale)
+        return NoiseLevels(sp, sig[:3], sig[3:], self.noise.kinematic_scale, self.noise.pooled)
 
 
 # a robot level the pixels hold less than this share of the information on, and still falling, is

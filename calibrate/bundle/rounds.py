@@ -8,13 +8,20 @@ support dropped at the end (calibrate/bundle/robot.py). :func:`run_rounds` retur
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 from hybrid_handeye.calibrate.bundle.convergence import SolveInfo
 from hybrid_handeye.calibrate.bundle.diagnostics import flag_outliers
 from hybrid_handeye.calibrate.bundle.kinematic import ArmModel, initial_mode, supports_estimation
-from hybrid_handeye.calibrate.bundle.noise import INITIAL_NOISE, ROBOT_FLOOR, NoiseLevels
+from hybrid_handeye.calibrate.bundle.noise import (
+    INITIAL_NOISE,
+    ROBOT_FLOOR,
+    NoiseLevels,
+    decide_pooling,
+    initial_pooling,
+)
 from hybrid_handeye.calibrate.bundle.pose_field import PoseField
 from hybrid_handeye.calibrate.bundle.problem import Problem
 from hybrid_handeye.calibrate.bundle.robot import PINNED_SHARE, drop_unsupported
@@ -58,12 +65,17 @@ class Rounds:
 
 def _update_noise(prob: Problem, noise: NoiseLevels) -> tuple[NoiseLevels, bool]:
     """``(noise, moved)``: the variance components of the last solve (within NOISE_BOUNDS), and
-    whether any moved by more than NOISE_TOL (not counting a falling, pinned robot level)."""
+    whether any moved by more than NOISE_TOL (not counting a falling, pinned robot level); a kind
+    pooled on trial whose axes the data tell apart is estimated per axis from then on
+    (noise.decide_pooling), a move."""
     prob.covariance()
     est = prob.variance_components()
     if est is None:
         return noise, False
     new = est.clipped()
+    decided = decide_pooling(new.pooled, prob.arm_bartlett_p)
+    if decided != new.pooled:
+        return dataclasses.replace(new, pooled=decided), True
     return new, new.moved_from(noise, prob.vc_share, PINNED_SHARE)
 
 
@@ -131,7 +143,7 @@ def run_rounds(dataset, opts, usable: np.ndarray, init, P_all: np.ndarray, progr
     uncorrected = None
     max_rounds = (12 + 3 * kin_pending) if opts.robot_error else 6
     scale = float(opts.loss_scale_px) if opts.loss_scale_px else 1.0
-    noise = INITIAL_NOISE if opts.robot_error else None
+    noise = dataclasses.replace(INITIAL_NOISE, pooled=initial_pooling(opts.arm_noise)) if opts.robot_error else None
     for round_ in range(max_rounds):
         prob = Problem(dataset, opts, active, state, P_all, scale, keep, noise=noise)
         history.append(_solve_round(prob, opts, round_, progress))
