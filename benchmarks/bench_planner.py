@@ -19,7 +19,9 @@ geometric plan's final 1-sigma (translation and rotation both; target <= 2/3 of 
 the final ratios information / geometric of the worst 1-sigma and the true error (target <= 0.75);
 the information planner's time per decision (one greedy pick among the candidates); the
 information run's 3 validation moves (plan.validation_moves): their corners' RMS prediction
-error against what the 1-sigma predicts (target ratio 0.5-2). The
+error against what the 1-sigma predicts (target ratio 0.5-2); the arm's kinematic share alone
+(``floor``: what the live 1-sigma keeps however many placements follow) over the geometric plan's
+final worst 1-sigma, the lowest 1-sigma ratio the information plan could reach at its own floor. The
 summary rows give the same over all seeds (ratios: geometric mean; errors: RMS over seeds).
 
     .venv/bin/python benchmarks/bench_planner.py [--seeds 0 1] [--layouts example high side]
@@ -82,10 +84,12 @@ def layout(name: str, seed: int, strategy: str, groups: int, moves: int, candida
 class Recorder(SessionObserver):
     def __init__(self, truth: dict):
         self.truth = truth
-        self.rows: list[tuple[float, float, float, float]] = []  # per placement: sigma mm, deg, error mm, deg
+        # per placement: sigma mm, deg, error mm, deg, and the arm's kinematic share alone (the largest
+        # over the cameras, mm: the floor more data do not shrink)
+        self.rows: list[tuple[float, float, float, float, float]] = []
 
     def estimated(self, estimates, groups_completed):
-        s_mm = s_deg = e_mm = e_deg = np.nan
+        s_mm = s_deg = e_mm = e_deg = floor = np.nan
         ok = [e for e in estimates if e.sigma_X is not None and e.sigma_Y is not None]
         if ok and len(ok) == len(estimates):
             s_mm = max(max(e.sigma_X[1], e.sigma_Y[1]) for e in ok)
@@ -93,7 +97,8 @@ class Recorder(SessionObserver):
             errs = [tf.pose_error(T, self.truth[n]) for e in ok for n, T in ((e.wrist, e.X), (e.fixed, e.Y))]
             e_mm = max(t for _, t in errs) * 1e3
             e_deg = max(np.degrees(r) for r, _ in errs)
-        self.rows.append((s_mm, s_deg, e_mm, e_deg))
+            floor = max((f for e in ok for f in e.arm_floor_mm.values()), default=0.0)
+        self.rows.append((s_mm, s_deg, e_mm, e_deg, floor))
 
 
 def run(raw: dict, tmp: Path, keep: Path | None = None) -> tuple[np.ndarray, float, object]:
@@ -148,7 +153,7 @@ def main() -> None:
         for seed in args.seeds:
             res = {}
             for strategy in ("geometric", "information"):
-                cached = tmp / f"geometric-{name}-{seed}-{args.groups}x{args.moves}.npy"
+                cached = tmp / f"geometric-{name}-{seed}-{args.groups}x{args.moves}-floor.npy"
                 try:
                     if strategy == "geometric" and args.reuse_geometric and cached.exists():  # its rows as before
                         rows, wall, summary_ = np.load(cached), 0.0, None
@@ -166,7 +171,8 @@ def main() -> None:
                 moves = "reused" if summary_ is None else (f"{summary_.samples} samples, "
                                                            f"{summary_.events.get('skip', 0)} moves skipped")
                 print(f"{name} seed {seed} {strategy:11s} ({wall:.0f} s, {moves}): " + "  ".join(
-                    f"g{g + 1} {r[0]:.3f}mm/{r[1]:.4f}deg err {r[2]:.3f}mm/{r[3]:.4f}deg" for g, r in enumerate(rows)),
+                    f"g{g + 1} {r[0]:.3f}mm/{r[1]:.4f}deg err {r[2]:.3f}mm/{r[3]:.4f}deg floor {r[4]:.3f}mm"
+                    for g, r in enumerate(rows)),
                     flush=True)
                 if val is not None:
                     print("  validation moves (3, not solved with): " + "; ".join(
@@ -180,10 +186,12 @@ def main() -> None:
             need_mm, need_deg = first_reaching(inf, geo[-1, 0], np.inf), first_reaching(inf, np.inf, geo[-1, 1])
             ratio = (inf[-1, 0] / geo[-1, 0], inf[-1, 1] / geo[-1, 1], inf[-1, 2] / geo[-1, 2], inf[-1, 3] / geo[-1, 3])
             summary.append((name, seed, need, *ratio, geo[-1], inf[-1]))
+            floors = (geo[-1, 4] / geo[-1, 0], inf[-1, 4] / geo[-1, 0])
             print(f"  -> information reaches the geometric {args.groups}-placement 1-sigma after {need:g} placements "
                   f"({need / args.groups:.2f} of them; translation alone {need_mm:g}, rotation alone {need_deg:g}); "
                   f"final ratios info/geo: 1-sigma {ratio[0]:.2f} mm, "
-                  f"{ratio[1]:.2f} deg; true error {ratio[2]:.2f} mm, {ratio[3]:.2f} deg", flush=True)
+                  f"{ratio[1]:.2f} deg; true error {ratio[2]:.2f} mm, {ratio[3]:.2f} deg; the arm's share alone over "
+                  f"the geometric final 1-sigma: geometric {floors[0]:.2f}, information {floors[1]:.2f}", flush=True)
     print("\nsummary (information / geometric)")
     print(f"{'layout':8s} {'seed':>4s} {'placements':>10s} " + " ".join(
         f"{h:>7s}" for h in ("sig mm", "sig deg", "err mm", "err deg")))
@@ -193,11 +201,16 @@ def main() -> None:
         return
     arr = np.array([s[2:7] for s in summary], dtype=float)
     g = np.exp(np.mean(np.log(arr[:, 1:]), axis=0))
-    geo_err = np.sqrt(np.mean([s[7][2:] ** 2 for s in summary], axis=0))
-    inf_err = np.sqrt(np.mean([s[8][2:] ** 2 for s in summary], axis=0))
+    geo_err = np.sqrt(np.mean([s[7][2:4] ** 2 for s in summary], axis=0))
+    inf_err = np.sqrt(np.mean([s[8][2:4] ** 2 for s in summary], axis=0))
     print(f"{'all':8s} {len(summary):4d} {np.max(arr[:, 0]) / args.groups:10.2f} {g[0]:7.2f} {g[1]:7.2f} "
           f"{inf_err[0] / geo_err[0]:7.2f} {inf_err[1] / geo_err[1]:7.2f}   (placements: the worst run; "
           "1-sigma: geometric mean of ratios; error: ratio of RMS over runs)")
+    fl = np.array([(s[7][4] / s[7][0], s[8][4] / s[7][0]) for s in summary])
+    print(f"the arm's kinematic share alone over the geometric final worst 1-sigma (the information plan's 1-sigma "
+          f"ratio cannot go below its own): geometric {np.exp(np.mean(np.log(fl[:, 0]))):.2f}, information "
+          f"{np.exp(np.mean(np.log(fl[:, 1]))):.2f} (geometric means; information min {fl[:, 1].min():.2f}, "
+          f"above 0.75 in {int(np.sum(fl[:, 1] > 0.75))} of {len(fl)})")
     if timing:
         per = np.array([t / n for t, n in timing])
         print(f"information planner: {1e3 * np.median(per):.0f} ms per decision (median over {len(per)} plans, "
