@@ -266,9 +266,11 @@ def summary(result, written: Path) -> str:
         lines.append(line)
     noise = result.extra.get("noise") or {}
     if "robot_translation_mm" in noise:
+        lv = noise.get("robot_levels") or {}
+        how = (f"; translation {lv['translation']}, rotation {lv['rotation']}" if lv else "")
         lines.append(f"  noise estimated: corners {noise['pixel_px']:.3f} px, arm "
                      f"{noise['robot_translation_mm']:.3f} mm / {noise['robot_rotation_deg']:.4f} deg per axis "
-                     "(RMS over the tool axes)")
+                     f"(RMS over the tool axes{how})")
     choice = result.extra.get("arm_model_choice")
     if choice:
         lines.append(f"  arm model: {choice['chosen']}, chosen because {choice['why']}")

@@ -95,3 +95,4 @@ def test_empirical_sigma_warns_when_the_model_ignores_the_robot(noisy_arm):
     assert out["noise"]["robot_translation_mm"] > 0
     text = summary(result, Path("calibration.yaml"))  # the terminal shows both sigmas and the noise levels
     assert "empirical" in text and "noise estimated" in text and "arm" in text, text
+    assert "translation one for the tool axes, rotation one for the tool axes" in text, text
