@@ -18,7 +18,7 @@ every placement for both strategies; the placements the information plan needs t
 geometric plan's final 1-sigma (translation and rotation both; target <= 2/3 of ``--groups``);
 the final ratios information / geometric of the worst 1-sigma and the true error (target <= 0.75);
 the information planner's time per decision (one greedy pick among the candidates); the
-information run's 3 validation moves (plan.validation_moves): their corners' RMS prediction
+information run's validation moves (plan.validation_moves, 3 unless ``--info-plan`` says): their corners' RMS prediction
 error against what the 1-sigma predicts (target ratio 0.5-2); the arm's kinematic share alone
 (``floor``: what the live 1-sigma keeps however many placements follow) over the geometric plan's
 final worst 1-sigma, the lowest 1-sigma ratio the information plan could reach at its own floor. The
@@ -175,8 +175,8 @@ def main() -> None:
                     for g, r in enumerate(rows)),
                     flush=True)
                 if val is not None:
-                    print("  validation moves (3, not solved with): " + "; ".join(
-                        f"{c.camera} {c.rms_px:.2f} px / {c.rms_mm:.2f} mm, the 1-sigma predicts "
+                    print("  validation moves (not solved with): " + "; ".join(
+                        f"{c.camera} {c.views} views {c.rms_px:.2f} px / {c.rms_mm:.2f} mm, the 1-sigma predicts "
                         f"{c.predicted_rms_px or float('nan'):.2f} px (ratio {c.ratio or float('nan'):.2f})"
                         for c in val.cameras.values()), flush=True)
             if len(res) < 2 or len(res["geometric"]) < args.groups or len(res["information"]) < args.groups:
