@@ -97,13 +97,15 @@ def arm_sensitivity(samples, robot: dict | None, accuracy) -> tuple[ArmSensitivi
 
 
 def recorded_design(samples, wrist: str, fixed: str, X, Y, points, cameras: dict, arm: ArmSensitivity | None,
-                    pixel_sigma_px: float = 0.3):
+                    pixel_sigma_px: float = 0.3, kin_estimate: bool = False):
     """A :class:`calibrate.design.Design` of the samples both cameras accepted, at ``X``, ``Y``
-    (each group's board pose from the fixed camera's first view of it)."""
+    (each group's board pose from the fixed camera's first view of it); ``kin_estimate``: the
+    arm's kinematic error estimated, not considered (``plan.kinematics``)."""
     from hybrid_handeye.calibrate.design import Design
 
     d = Design(np.asarray(X, float), np.asarray(Y, float), points, cameras[wrist], cameras[fixed],
-               pixel_sigma_px=pixel_sigma_px, kin_prior=None if arm is None else arm.prior)
+               pixel_sigma_px=pixel_sigma_px, kin_prior=None if arm is None else arm.prior,
+               kin_estimate=kin_estimate)
     boards: dict[int, np.ndarray] = {}
     for s in samples:
         vw, vf = s.views.get(wrist), s.views.get(fixed)
@@ -212,7 +214,8 @@ def session_plan(session: Session, gid: int, T_home: np.ndarray, home, need: int
     arm, why = arm_sensitivity(session.samples + [home.sample], session.writer.meta.robot, session.kinematic_accuracy)
     X, Y = session.X_guess[wrist], session.Y_guess[fixed]
     points = object_points(session.rig.board)[1]
-    design = recorded_design(session.samples, wrist, fixed, X, Y, points, cams, arm)
+    design = recorded_design(session.samples, wrist, fixed, X, Y, points, cams, arm,
+                             kin_estimate=ps.kinematics == "estimate")
     W = Y @ home.sample.views[fixed].T_cam_board
     min_gain = ps.min_gain if round_ == 0 else 0.0  # replacements fill the group the plan asked for
     plan = choose_moves(design, W, pool.targets, need, arm, min_gain,

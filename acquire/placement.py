@@ -110,7 +110,8 @@ def suggest(session: Session, gid: int, rng: np.random.Generator | int | None = 
             continue
         view = BoardView(tf.inv_T(T_aim @ X) @ W, board.size_m, points, cams[wrist].K, cams[wrist].size)
         plan = plan_group(T_aim, X, view, session.plan_settings, session._admissible, rng=rng)
-        design = recorded_design(session.samples, wrist, fixed, X, Y, points, cams, arm)
+        design = recorded_design(session.samples, wrist, fixed, X, Y, points, cams, arm,
+                                 kin_estimate=session.plan_settings.kinematics == "estimate")
         for T in [T_aim] + plan.targets:
             design.add(T, W, None if arm is None else arm.at_pose(T))
         s = design.sigma()

@@ -35,6 +35,9 @@ Rig file section ``plan:`` (all optional)::
       candidates: 40             # poses the information planner chooses each group's moves from
       min_gain: 0.0              # information: end a group early when one more move would shrink
                                  # the worst 1-sigma by less than this fraction (0: never)
+      kinematics: consider       # information: the arm's kinematic error in the expected 1-sigma as the
+                                 # live estimate has it (consider: its stated accuracy, a floor) or as
+                                 # the offline solve does (estimate: the data narrow it)
       suggest_board: false       # tell the operator where to put the board next (acquire/placement.py;
                                  # the simulated operator follows it)
       validation_moves: 0        # moves after the last group that the solve does not use, their
@@ -55,6 +58,7 @@ from hybrid_handeye.settings import parse_section, setting
 
 MODES = ("auto", "freedrive")
 STRATEGIES = ("geometric", "information")
+DESIGN_KINEMATICS = ("consider", "estimate")
 ANGLE = dict(lo=0, hi=90, lo_open=True)  # degrees in (0, 90]
 
 
@@ -89,6 +93,7 @@ class PlanSettings:
     candidates: int = setting(40, lo=1)
     min_gain: float = setting(0.0, lo=0, hi=1)
     validation_moves: int = setting(0, lo=0)
+    kinematics: str = setting("consider", choices=DESIGN_KINEMATICS)
     suggest_board: bool = False
 
     @classmethod

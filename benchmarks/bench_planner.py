@@ -101,8 +101,8 @@ class Recorder(SessionObserver):
         self.rows.append((s_mm, s_deg, e_mm, e_deg, floor))
 
 
-def run(raw: dict, tmp: Path, keep: Path | None = None) -> tuple[np.ndarray, float, object]:
-    """``(rows, wall s, the session's summary)``."""
+def run(raw: dict, tmp: Path, keep: Path | None = None, offline: bool = False):
+    """``(rows, wall s, the session's summary, the offline solve's row or None)``."""
     rig = parse_rig(copy.deepcopy(raw))
     truth = {n: np.asarray(c.true_pose, float) for n, c in rig.cameras.items()}
     rec = Recorder(truth)
@@ -110,9 +110,31 @@ def run(raw: dict, tmp: Path, keep: Path | None = None) -> tuple[np.ndarray, flo
     out.unlink(missing_ok=True)
     t0 = time.perf_counter()
     summary = run_session(rig, out, progress=lambda line: None, observer=rec)
+    wall = time.perf_counter() - t0
+    solved = offline_solve(out, truth, tmp) if offline else None
     if keep is None:
         out.unlink(missing_ok=True)
-    return np.array(rec.rows), time.perf_counter() - t0, summary
+    return np.array(rec.rows), wall, summary, solved
+
+
+def offline_solve(recording: Path, truth: dict, tmp: Path) -> np.ndarray:
+    """``handeye calibrate``'s default solve of ``recording`` (the validation moves left out, as
+    always): the worst of the cameras' translation and rotation 1-sigma and true error (mm, deg)."""
+    import shutil
+
+    from hybrid_handeye.calibrate.pipeline import calibrate_path
+    from hybrid_handeye.calibrate.solve_options import SolveOptions
+
+    out = tmp / f"solve{time.monotonic_ns()}"
+    try:
+        res = calibrate_path(recording, out, options=SolveOptions(report=False, solve_cache=False))
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    cams = [n for n in truth if n in res.cameras]
+    errs = [tf.pose_error(res.T(n), truth[n]) for n in cams]
+    return np.array([max(res.cameras[n].sigma_translation_mm for n in cams),
+                     max(res.cameras[n].sigma_rotation_deg for n in cams),
+                     max(t for _, t in errs) * 1e3, max(np.degrees(r) for r, _ in errs)])
 
 
 def first_reaching(rows: np.ndarray, mm: float, deg: float) -> float:
@@ -132,6 +154,9 @@ def main() -> None:
     ap.add_argument("--tmp", default="/tmp/bench_planner")
     ap.add_argument("--reuse-geometric", action="store_true",
                     help="keep the geometric runs' rows in --tmp and reuse them (the lever runs' common peer)")
+    ap.add_argument("--offline", action="store_true",
+                    help="also solve each session's recording as handeye calibrate does by default and compare "
+                         "that result's worst 1-sigma and true error (runs the geometric sessions again)")
     ap.add_argument("--keep", action="store_true",
                     help="keep the information runs' recordings in --tmp as LAYOUT-SEED.mcap (validation offline)")
     args = ap.parse_args()
@@ -148,25 +173,29 @@ def main() -> None:
         return plan
 
     info_planner.choose_moves = timed
-    summary = []
+    summary, offline = [], []
     for name in args.layouts:
         for seed in args.seeds:
             res = {}
             for strategy in ("geometric", "information"):
                 cached = tmp / f"geometric-{name}-{seed}-{args.groups}x{args.moves}-floor.npy"
                 try:
-                    if strategy == "geometric" and args.reuse_geometric and cached.exists():  # its rows as before
-                        rows, wall, summary_ = np.load(cached), 0.0, None
+                    if strategy == "geometric" and args.reuse_geometric and cached.exists() and not args.offline:
+                        rows, wall, summary_, solved = np.load(cached), 0.0, None, None  # its rows as before
                     else:
                         keep = tmp / f"{name}-{seed}.mcap" if args.keep and strategy == "information" else None
-                        rows, wall, summary_ = run(layout(name, seed, strategy, args.groups, args.moves,
-                                                          args.candidates, info_plan), tmp, keep)
+                        rows, wall, summary_, solved = run(layout(name, seed, strategy, args.groups, args.moves,
+                                                                  args.candidates, info_plan), tmp, keep, args.offline)
                 except (SessionError, DriverError) as exc:
                     print(f"{name} seed {seed} {strategy}: refused ({str(exc)[:200]})", flush=True)
                     break
                 if strategy == "geometric" and args.reuse_geometric:
                     np.save(cached, rows)
                 res[strategy] = rows
+                if solved is not None:
+                    res[strategy + " offline"] = solved
+                    print(f"  offline solve ({strategy}): 1-sigma {solved[0]:.3f} mm / {solved[1]:.4f} deg, "
+                          f"error {solved[2]:.3f} mm / {solved[3]:.4f} deg", flush=True)
                 val = None if summary_ is None else summary_.validation
                 moves = "reused" if summary_ is None else (f"{summary_.samples} samples, "
                                                            f"{summary_.events.get('skip', 0)} moves skipped")
@@ -186,6 +215,10 @@ def main() -> None:
             need_mm, need_deg = first_reaching(inf, geo[-1, 0], np.inf), first_reaching(inf, np.inf, geo[-1, 1])
             ratio = (inf[-1, 0] / geo[-1, 0], inf[-1, 1] / geo[-1, 1], inf[-1, 2] / geo[-1, 2], inf[-1, 3] / geo[-1, 3])
             summary.append((name, seed, need, *ratio, geo[-1], inf[-1]))
+            if "information offline" in res and "geometric offline" in res:
+                offline.append((res["geometric offline"], res["information offline"]))
+                print("  offline solve, information / geometric: 1-sigma {:.2f} mm, {:.2f} deg; error {:.2f} mm, "
+                      "{:.2f} deg".format(*(offline[-1][1] / offline[-1][0])), flush=True)
             floors = (geo[-1, 4] / geo[-1, 0], inf[-1, 4] / geo[-1, 0])
             print(f"  -> information reaches the geometric {args.groups}-placement 1-sigma after {need:g} placements "
                   f"({need / args.groups:.2f} of them; translation alone {need_mm:g}, rotation alone {need_deg:g}); "
@@ -211,6 +244,13 @@ def main() -> None:
           f"ratio cannot go below its own): geometric {np.exp(np.mean(np.log(fl[:, 0]))):.2f}, information "
           f"{np.exp(np.mean(np.log(fl[:, 1]))):.2f} (geometric means; information min {fl[:, 1].min():.2f}, "
           f"above 0.75 in {int(np.sum(fl[:, 1] > 0.75))} of {len(fl)})")
+    if offline:
+        geo_o, inf_o = (np.array([p[k] for p in offline]) for k in (0, 1))
+        sig = np.exp(np.mean(np.log(inf_o[:, :2] / geo_o[:, :2]), axis=0))
+        err = np.sqrt(np.mean(inf_o[:, 2:] ** 2, axis=0) / np.mean(geo_o[:, 2:] ** 2, axis=0))
+        print(f"offline solve (handeye calibrate's defaults), information / geometric over {len(offline)} runs: "
+              f"1-sigma {sig[0]:.2f} mm, {sig[1]:.2f} deg (geometric mean of ratios); error {err[0]:.2f} mm, "
+              f"{err[1]:.2f} deg (ratio of RMS over runs)")
     if timing:
         per = np.array([t / n for t, n in timing])
         print(f"information planner: {1e3 * np.median(per):.0f} ms per decision (median over {len(per)} plans, "

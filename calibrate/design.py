@@ -17,7 +17,9 @@ The arm as the solve has it:
   ArmModel`): one error ``delta`` for the whole session, correlated across samples, so a
   consider parameter (as :mod:`calibrate.solvers.arm_share`): ``cov += S P S^T`` with ``S`` the
   unknowns' first-order response to ``delta`` through every sample's tool-frame sensitivity
-  ``L_i`` at its joints.
+  ``L_i`` at its joints. With ``kin_estimate`` it is estimated with X and Y instead, as the offline
+  solve does with ``kinematics`` auto or estimate: its prior and the pixels' information on it
+  (``D``) enter the system and the data narrow it (``cov = (F - H (D + P^-1)^-1 H^T)^-1``).
 
 The unknowns are X, Y and every group's board pose (nothing is eliminated before the consider
 term is formed): a design of G groups is a (12 + 6G)-square system, inverted once per design.
@@ -138,7 +140,8 @@ class Design:
     """Samples (planned or taken) of a wrist + fixed camera pair at the current estimate.
 
     ``X`` = T_tcp_wrist, ``Y`` = T_base_fixed, ``points`` the board's corners; ``kin_prior``
-    (k,) the kinematic parameters' prior 1-sigma (None: the arm's kinematics taken as exact)."""
+    (k,) the kinematic parameters' prior 1-sigma (None: the arm's kinematics taken as exact);
+    ``kin_estimate``: those parameters estimated (else considered: module docstring)."""
 
     X: np.ndarray
     Y: np.ndarray
@@ -151,6 +154,8 @@ class Design:
     boards: list[np.ndarray] = field(default_factory=list)  # W per group, in order of first use
     F: np.ndarray = field(default_factory=lambda: np.zeros((N_XY, N_XY)))
     H: np.ndarray | None = None  # (12 + 6G, k) the consider cross term
+    kin_estimate: bool = False
+    D: np.ndarray | None = None  # (k, k) the pixels' information on the kinematic parameters
     n: int = 0
 
     def group(self, W: np.ndarray) -> int:
@@ -168,7 +173,8 @@ class Design:
         return len(self.boards) - 1
 
     def terms(self, A: np.ndarray, j: int, L: np.ndarray | None = None):
-        """One sample's ``(cols, F_i (18x18), H_i (18xk) or None)`` over ``[X, Y, W_j]``: ``A`` its
+        """One sample's ``(cols, F_i (18x18), H_i (18xk) or None, D_i (kxk) or None)`` over ``[X, Y,
+        W_j]`` (``D_i``: its information on the kinematic parameters): ``A`` its
         reported T_base_tcp, ``j`` its group, ``L`` (6, k) the tool-frame sensitivity of its pose
         to the kinematic parameters."""
         W = self.boards[j]
@@ -187,9 +193,11 @@ class Design:
             Winv[:6, :6] = np.linalg.pinv(cov_B + M @ arm_cov @ M.T, hermitian=True)
         Winv[6:, 6:] = info_C
         F_i = J.T @ Winv @ J
-        H_i = None if L is None else J.T @ Winv[:, :6] @ (M @ L)
+        ML = None if L is None else M @ L
+        H_i = None if L is None else J.T @ Winv[:, :6] @ ML
+        D_i = None if L is None else ML.T @ Winv[:6, :6] @ ML
         cols = np.r_[np.arange(N_XY), N_XY + 6 * j + np.arange(6)]
-        return cols, F_i, H_i
+        return cols, F_i, H_i, D_i
 
     def add(self, A: np.ndarray, W: np.ndarray, L: np.ndarray | None = None) -> None:
         """Adds a sample (reported pose ``A``, its group's board pose ``W``)."""
@@ -197,32 +205,41 @@ class Design:
 
     def add_terms(self, terms) -> None:
         """Adds a sample given as its :meth:`terms`."""
-        cols, F_i, H_i = terms
+        cols, F_i, H_i, D_i = terms
         self.F[np.ix_(cols, cols)] += F_i
         if H_i is not None and self.kin_prior is not None:
             if self.H is None:
-                self.H = np.zeros((self.F.shape[0], H_i.shape[1]))
+                self.H, self.D = np.zeros((self.F.shape[0], H_i.shape[1])), np.zeros((H_i.shape[1],) * 2)
             self.H[cols] += H_i
+            self.D += D_i
         self.n += 1
 
     def sigma(self) -> Sigma | None:
         """The 1-sigma of what has been added; None when X and Y are not yet determined."""
-        return _sigma(self.F, self.H, self.kin_prior)
+        return _sigma(self.F, self.H, self.kin_prior, self.D if self.kin_estimate else None)
 
     def sigma_with(self, terms) -> Sigma | None:
         """The 1-sigma with one more sample, given as its :meth:`terms` (the design unchanged)."""
-        cols, F_i, H_i = terms
+        cols, F_i, H_i, D_i = terms
         F = self.F.copy()
         F[np.ix_(cols, cols)] += F_i
-        H = self.H
+        H, D = self.H, self.D
         if H_i is not None and self.kin_prior is not None:
             H = np.zeros((F.shape[0], H_i.shape[1])) if H is None else H.copy()
+            D = D_i if D is None else D + D_i
             H[cols] += H_i
-        return _sigma(F, H, self.kin_prior)
+        return _sigma(F, H, self.kin_prior, D if self.kin_estimate else None)
 
 
-def _sigma(F: np.ndarray, H: np.ndarray | None, prior: np.ndarray | None) -> Sigma | None:
+def _sigma(F: np.ndarray, H: np.ndarray | None, prior: np.ndarray | None,
+           D: np.ndarray | None = None) -> Sigma | None:
+    """The 1-sigma of X and Y from the information ``F``; with the kinematic parameters' cross
+    term ``H`` and prior 1-sigma ``prior``, considered, or estimated when their own information
+    ``D`` is given."""
     F = F.copy()
+    if H is not None and prior is not None and D is not None:  # estimated: their Schur complement
+        F = F - H @ np.linalg.solve(D + np.diag(prior ** -2.0), H.T)
+        H = None
     F[np.arange(N_XY), np.arange(N_XY)] += np.tile(np.r_[[PRIOR_M**-2] * 3, [PRIOR_RAD**-2] * 3], 2)
     keep = np.diag(F) > 0  # a board pose with no sample yet carries nothing
     F = F[np.ix_(keep, keep)]

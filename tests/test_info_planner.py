@@ -13,7 +13,15 @@ from hybrid_handeye.acquire.live_estimate import estimate, target_reached
 from hybrid_handeye.acquire.planner import BoardView, PlanSettings, plan_group, rotate_about_point
 from hybrid_handeye.acquire.session import Session
 from hybrid_handeye.calibrate.board import object_points
-from hybrid_handeye.calibrate.design import CameraModel, Design, arm_jacobian, pose_information
+from hybrid_handeye.calibrate.design import (
+    PRIOR_M,
+    PRIOR_RAD,
+    CameraModel,
+    Design,
+    arm_jacobian,
+    pose_information,
+    sigma_of,
+)
 from hybrid_handeye.drivers.sim.example import example_rig
 from hybrid_handeye.recordings.reader import open_recording
 from hybrid_handeye.recordings.rig import BoardSpec, parse_rig
@@ -290,3 +298,44 @@ def test_placements_left_counts_down_to_the_target_above_the_arm_floor():
     assert placements_left([e], 0.8) == 3
     assert placements_left([e], 1.0) == 0
     assert placements_left([e], 0.5) is None  # below the arm's share alone: never reached
+
+
+def _kinematic_design(estimate: bool, L_scale: float = 1.0):
+    """The scene's design with 12 samples of two board poses, each with a random tool-frame
+    sensitivity to 5 kinematic parameters of prior 0.2 mm / 0.02 deg."""
+    X, Y, W, T_home, view, _ = _scene()
+    prior = np.r_[[0.2e-3] * 3, [np.radians(0.02)] * 2]
+    d = Design(X, Y, POINTS, CAM, CAM, kin_prior=prior, kin_estimate=estimate)
+    rng = np.random.default_rng(5)
+    pool = plan_group(T_home, X, view, PlanSettings(), lambda T: None, rng=0, n=12).targets
+    W2 = tf.make_T(tf.exp_so3(np.array([0.3, 0.0, 0.0])), [0.05, 0.0, 0.0]) @ W
+    for i, A in enumerate(pool):
+        d.add(A, W if i % 2 else W2, L_scale * rng.normal(size=(6, 5)))
+    return d
+
+
+def test_estimated_kinematics_are_the_extended_systems_inverse():
+    d = _kinematic_design(True)
+    # the whole system over [X, Y, boards, delta], inverted densely
+    n = d.F.shape[0]
+    full = np.zeros((n + 5, n + 5))
+    full[:n, :n] = d.F
+    full[:n, n:] = d.H
+    full[n:, :n] = d.H.T
+    full[n:, n:] = d.D + np.diag(d.kin_prior ** -2.0)
+    full[np.arange(12), np.arange(12)] += np.tile(np.r_[[PRIOR_M ** -2.0] * 3, [PRIOR_RAD ** -2.0] * 3], 2)
+    want = sigma_of(np.linalg.inv(full)[:12, :12])
+    got = d.sigma()
+    np.testing.assert_allclose([got.t_X_mm, got.rot_X_deg, got.t_Y_mm, got.rot_Y_deg],
+                               [want.t_X_mm, want.rot_X_deg, want.t_Y_mm, want.rot_Y_deg], rtol=1e-6)
+
+
+def test_estimating_the_kinematics_narrows_the_considered_floor():
+    considered, estimated = _kinematic_design(False), _kinematic_design(True)
+    c, e = considered.sigma(), estimated.sigma()
+    assert e.t_X_mm < 0.9 * c.t_X_mm and e.t_Y_mm < 0.9 * c.t_Y_mm  # the data narrow the prior
+    exact = Design(considered.X, considered.Y, POINTS, CAM, CAM)
+    exact.F = considered.F.copy()
+    exact.boards = considered.boards
+    x = exact.sigma()  # the arm's kinematics exact: the least any treatment of them can give
+    assert x.t_X_mm <= e.t_X_mm * (1 + 1e-9) and x.t_Y_mm <= e.t_Y_mm * (1 + 1e-9)
