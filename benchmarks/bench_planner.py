@@ -119,7 +119,9 @@ def run(raw: dict, tmp: Path, keep: Path | None = None, offline: bool = False):
 
 def offline_solve(recording: Path, truth: dict, tmp: Path) -> np.ndarray:
     """``handeye calibrate``'s default solve of ``recording`` (the validation moves left out, as
-    always): the worst of the cameras' translation and rotation 1-sigma and true error (mm, deg)."""
+    always): the worst of the cameras' translation and rotation 1-sigma and true error (mm, deg;
+    the kinematics-corrected mount where the solve corrected them, which is what the rig's
+    ``true_pose`` is: the deployed transform goes with the controller's table instead)."""
     import shutil
 
     from hybrid_handeye.calibrate.pipeline import calibrate_path
@@ -131,7 +133,7 @@ def offline_solve(recording: Path, truth: dict, tmp: Path) -> np.ndarray:
     finally:
         shutil.rmtree(out, ignore_errors=True)
     cams = [n for n in truth if n in res.cameras]
-    errs = [tf.pose_error(res.T(n), truth[n]) for n in cams]
+    errs = [tf.pose_error(res.cameras[n].T_mount, truth[n]) for n in cams]  # the physical mount, as true_pose
     return np.array([max(res.cameras[n].sigma_translation_mm for n in cams),
                      max(res.cameras[n].sigma_rotation_deg for n in cams),
                      max(t for _, t in errs) * 1e3, max(np.degrees(r) for r, _ in errs)])
