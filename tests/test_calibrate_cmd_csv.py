@@ -190,14 +190,14 @@ def test_cli_choices_are_the_bundle_options_choices():
 
     from hybrid_handeye.calibrate import calibrate_cmd
     from hybrid_handeye.calibrate.bundle.kinematic import KINEMATICS_MODES
-    from hybrid_handeye.calibrate.bundle.options import BOARD_MOUNTS, BundleOptions
+    from hybrid_handeye.calibrate.bundle.options import ARM_NOISE, BOARD_MOUNTS, BundleOptions
     from hybrid_handeye.calibrate.lsq import LOSSES
 
     p = argparse.ArgumentParser()
     calibrate_cmd.add_arguments(p)
     choices = {a.dest: tuple(a.choices) for a in p._actions if a.choices}
     assert choices["board_mount"] == BOARD_MOUNTS and set(choices["loss"]) == set(LOSSES)
-    assert choices["kinematics"] == KINEMATICS_MODES
+    assert choices["kinematics"] == KINEMATICS_MODES and choices["arm_noise"] == ARM_NOISE
     opts = BundleOptions()
     with pytest.raises(dataclasses.FrozenInstanceError):
         opts.loss = "cauchy"  # a variant is dataclasses.replace(opts, loss="cauchy")
